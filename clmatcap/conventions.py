@@ -1,0 +1,145 @@
+"""The fixed geometric conventions, in numpy; ``kernels/common.h`` is their OpenCL twin.
+
+View space: +x right, +y up, +z toward the viewer (e2).  A MatCap pixel
+(column i, row j) of a disk with centre (cx, cy) and radius r, in pixels, has
+screen-space normal n = (u, v, sqrt(1 - u² - v²)) with
+
+    u = (i + .5 - cx) / r,   v = (cy - j - .5) / r,
+
+θ = acos(n_z) and φ = atan2(v, u).  Only pixels with u² + v² < 1 belong to
+the disk; the others take no part in any computation.
+
+Warp with slope µ (paper §5): ω = rot(n, µθ) about e2 × n, the direction at
+elevation (1 + µ)θ with the azimuth of n.  Unwarping (§4.2) divides the
+elevation by 1 + µ; directions whose unwarped elevation exceeds π/2 were never
+seen by the MatCap: they form the blind spot.
+
+Dual paraboloid map of size S: one 2S × S image, front half (z ≥ 0) on the
+left, back half (z ≤ 0) on the right.  Texel (i, j) of a half has
+s = (i + .5)/S·2 - 1, t = 1 - (j + .5)/S·2 and direction
+(2s, 2t, ±(1 - s² - t²)) / (1 + s² + t²).  Texels with s² + t² > 1 still
+hold the direction the formula gives (it lies on the other hemisphere): a
+free guard band that keeps bilinear lookups seamless.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Disk:
+    """The sphere's disk in an image of ``width`` × ``height`` pixels."""
+
+    cx: float
+    cy: float
+    r: float
+    width: int
+    height: int
+
+    @classmethod
+    def inscribed(cls, width: int, height: int) -> "Disk":
+        """The default: the largest disk centred in the image."""
+        return cls(width / 2.0, height / 2.0, min(width, height) / 2.0, width, height)
+
+    @property
+    def diameter(self) -> int:
+        return max(1, int(round(2.0 * self.r)))
+
+    def as_dict(self) -> dict:
+        return {"cx": self.cx, "cy": self.cy, "r": self.r}
+
+
+def disk_uv(disk: Disk) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel (u, v) planes of shape (height, width), float64."""
+    i = np.arange(disk.width, dtype=np.float64)
+    j = np.arange(disk.height, dtype=np.float64)
+    u = (i[None, :] + 0.5 - disk.cx) / disk.r
+    v = (disk.cy - j[:, None] - 0.5) / disk.r
+    return np.broadcast_to(u, (disk.height, disk.width)), np.broadcast_to(v, (disk.height, disk.width))
+
+
+def disk_mask(disk: Disk) -> np.ndarray:
+    """True on the pixels that belong to the disk."""
+    u, v = disk_uv(disk)
+    return u * u + v * v < 1.0
+
+
+def disk_normals(disk: Disk) -> tuple[np.ndarray, np.ndarray]:
+    """Normals (height, width, 3) float64 and the disk mask; normals are 0 outside."""
+    u, v = disk_uv(disk)
+    rho2 = u * u + v * v
+    mask = rho2 < 1.0
+    z = np.sqrt(np.clip(1.0 - rho2, 0.0, None))
+    n = np.stack([u, v, z], axis=-1) * mask[..., None]
+    return n, mask
+
+
+def normal_to_pixel(n: np.ndarray, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous pixel coordinates (x, y) of normals; pixel (i, j) has centre (i + .5, j + .5)."""
+    n = np.asarray(n, dtype=np.float64)
+    return disk.cx + n[..., 0] * disk.r, disk.cy - n[..., 1] * disk.r
+
+
+def theta_phi(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Elevation from the view vector and azimuth of unit directions."""
+    n = np.asarray(n, dtype=np.float64)
+    return np.arccos(np.clip(n[..., 2], -1.0, 1.0)), np.arctan2(n[..., 1], n[..., 0])
+
+
+def from_theta_phi(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    theta = np.asarray(theta, dtype=np.float64)
+    phi = np.asarray(phi, dtype=np.float64)
+    s = np.sin(theta)
+    return np.stack([s * np.cos(phi), s * np.sin(phi), np.cos(theta)], axis=-1)
+
+
+def warp(n: np.ndarray, mu: float) -> np.ndarray:
+    """ω = rot(n, µθ) about e2 × n: elevation (1 + µ)θ, same azimuth."""
+    theta, phi = theta_phi(n)
+    return from_theta_phi((1.0 + mu) * theta, phi)
+
+
+def unwarp(omega: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
+    """The normal whose warp is ω, and whether ω is seen at all (False: blind spot)."""
+    theta_w, phi = theta_phi(omega)
+    theta = theta_w / (1.0 + mu)
+    return from_theta_phi(theta, phi), theta <= np.pi / 2
+
+
+def mu_of_nu(nu: float) -> float:
+    """Slope as a function of filter variance, µ(ν) = 1 - 0.3ν - 1.1ν², clamped to [0, 1]."""
+    return float(np.clip(1.0 - 0.3 * nu - 1.1 * nu * nu, 0.0, 1.0))
+
+
+def paraboloid_directions(size: int) -> np.ndarray:
+    """Directions of every texel of the 2S × S dual paraboloid map, shape (S, 2S, 3)."""
+    k = (np.arange(size, dtype=np.float64) + 0.5) / size * 2.0 - 1.0
+    s = np.concatenate([k, k])[None, :]
+    t = -k[:, None]
+    s, t = np.broadcast_arrays(s, t)
+    q = s * s + t * t
+    sign = np.where(np.arange(2 * size) < size, 1.0, -1.0)[None, :]
+    return np.stack([2 * s, 2 * t, sign * (1.0 - q)], axis=-1) / (1.0 + q)[..., None]
+
+
+def direction_to_paraboloid(omega: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous texel coordinates (x, y) in the 2S × S map; texel (i, j) has centre (i + .5, j + .5).
+
+    z ≥ 0 goes to the front half (left), z < 0 to the back half (right).
+    """
+    omega = np.asarray(omega, dtype=np.float64)
+    x, y, z = omega[..., 0], omega[..., 1], omega[..., 2]
+    front = z >= 0
+    denom = np.where(front, 1.0 + z, 1.0 - z)
+    s, t = x / denom, y / denom
+    px = (s + 1.0) * 0.5 * size + np.where(front, 0.0, size)
+    py = (1.0 - t) * 0.5 * size
+    return px, py
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """Rec. 709 luminance of linear RGB (last axis)."""
+    return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722
