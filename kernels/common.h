@@ -14,6 +14,10 @@
 
 #define PI_F 3.14159265358979323846f
 
+/* No fused multiply-adds behind our back: the fast and the reference kernels
+ * must round the same expressions the same way to agree bit for bit. */
+#pragma OPENCL FP_CONTRACT OFF
+
 inline float sqrt_f(float x) { return __builtin_sqrtf(x); }
 
 /* Normal of pixel (i, j); returns 0 when the pixel is outside the disk. */
@@ -79,6 +83,13 @@ inline float2 direction_to_paraboloid(float3 d, int size)
     float s = d.x / denom, t = d.y / denom;
     float fs = (float)size;
     return (float2)((s + 1.0f) * 0.5f * fs + (front ? 0.0f : fs), (1.0f - t) * 0.5f * fs);
+}
+
+/* The cosine weight n_p . n_q of the paper's erosion and dilation (section 4.1),
+ * always evaluated in this order so that every kernel rounds it identically. */
+inline float pair_dot(float ax, float ay, float az, float bx, float by, float bz)
+{
+    return ax * bx + ay * by + az * bz;
 }
 
 #endif

@@ -1,0 +1,285 @@
+"""Low-/high-frequency separation by a hemispherical morphological opening (paper §4.1).
+
+The low-frequency component is the opening dilate(erode(v)) of each colour
+channel, where the neighbourhood of a pixel is its whole hemisphere and the
+cosine n_p·n_q weights the values::
+
+    erode(p)  = min_{q: n_p·n_q > 0} v_q / (n_p·n_q)
+    dilate(p) = max_{q: n_p·n_q > 0} v_q · (n_p·n_q)
+
+The high-frequency component is the input minus the opening.  Since an
+opening never exceeds its input, both are ≥ 0 and add up to the input.
+
+Two exact evaluations share ``kernels/morphology.cl``:
+
+``reference``
+    The definition itself, every pixel against every pixel: O(M²).
+``blocks`` (the default)
+    Branch and bound over 8×8 blocks of disk pixels (see the kernel file);
+    the surviving pairs are evaluated with the reference's arithmetic, so
+    the two give the same floats.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from .conventions import Disk, disk_normals
+from .device import get_program, get_queue, round_up
+
+log = logging.getLogger(__name__)
+
+METHODS = ("blocks", "reference")
+BLOCK = 8
+SLOTS = BLOCK * BLOCK
+# Cone angles are widened by this much (radians) so float rounding in the
+# bounds can never prune a block that holds the true extremum.
+CONE_SLACK = 2e-3
+REFERENCE_LOCAL = 64
+
+
+@dataclass(frozen=True)
+class DiskGeometry:
+    """Disk pixels in block-major order, with a bounding cone per block."""
+
+    rows: np.ndarray        # (m,) image row of each compact pixel
+    cols: np.ndarray        # (m,) image column
+    normals: np.ndarray     # (3, m) float32, structure of arrays
+    start: np.ndarray       # (K + 1,) int32: block k holds start[k]..start[k+1]-1
+    count: np.ndarray       # (K,) int32
+    slot: np.ndarray        # (m,) position of each pixel inside its block
+    cone: np.ndarray        # (K, 4) float32: centre xyz, angle
+    cone_cs: np.ndarray     # (K, 2) float32: cos, sin of the angle
+
+    @property
+    def padded_index(self) -> np.ndarray:
+        """Where each compact pixel sits in the layout padded to SLOTS per block."""
+        return np.repeat(np.arange(self.nblocks), self.count) * SLOTS + self.slot
+
+    def padded(self, compact: np.ndarray) -> np.ndarray:
+        """(3, m) compact values to (3, K·SLOTS), zeros in the padding."""
+        out = np.zeros((compact.shape[0], self.nblocks * SLOTS), dtype=np.float32)
+        out[:, self.padded_index] = compact
+        return out
+
+    @property
+    def m(self) -> int:
+        return self.rows.size
+
+    @property
+    def nblocks(self) -> int:
+        return self.count.size
+
+
+@functools.lru_cache(maxsize=16)
+def disk_geometry(disk: Disk, block: int = BLOCK) -> DiskGeometry:
+    """Compact block-major layout of a disk's pixels (cached: it depends on the disk only)."""
+    normals, mask = disk_normals(disk)
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        raise ValueError(f"disk {disk} holds no pixel")
+    y0, x0 = rows.min(), cols.min()
+    bx = (cols - x0) // block
+    by = (rows - y0) // block
+    nbx = bx.max() + 1
+    block_id = by * nbx + bx
+    order = np.lexsort((cols, rows, block_id))
+    rows, cols, block_id = rows[order], cols[order], block_id[order]
+    _, first, count = np.unique(block_id, return_index=True, return_counts=True)
+    nblocks = count.size
+    start = np.append(first, rows.size).astype(np.int32)
+    slot = np.arange(rows.size) - np.repeat(first, count)
+    n = normals[rows, cols].T.astype(np.float64)             # (3, m)
+    mean = np.add.reduceat(n, first, axis=1)
+    centre = mean / np.linalg.norm(mean, axis=0, keepdims=True)
+    cosines = np.einsum("im,im->m", np.repeat(centre, count, axis=1), n)
+    angle = np.arccos(np.clip(np.minimum.reduceat(cosines, first), -1.0, 1.0))
+    angle = np.minimum(angle + CONE_SLACK, np.pi / 2)
+    cone = np.concatenate([centre.T, angle[:, None]], axis=1).astype(np.float32)
+    cone_cs = np.stack([np.cos(angle), np.sin(angle)], axis=1).astype(np.float32)
+    log.debug("disk geometry: %d pixels in %d blocks of %d²", rows.size, nblocks, block)
+    return DiskGeometry(rows, cols, np.ascontiguousarray(n, dtype=np.float32),
+                        start, count.astype(np.int32), slot, cone, cone_cs)
+
+
+class Morphology:
+    """Compiled erosion/dilation programs and per-disk device buffers for one context."""
+
+    def __init__(self, ctx: cl.Context):
+        self.ctx = ctx
+        self.queue = get_queue(ctx)
+        # Kernel objects are fetched once: pyopencl makes a new one per attribute access.
+        self.kernels = {op: {k.function_name: k for k in
+                             get_program(ctx, "morphology", DILATE=int(op == "dilate")).all_kernels()}
+                        for op in ("erode", "dilate")}
+        self._geometry_key = None
+        self._buffers: dict[str, cl.Buffer] = {}
+        self.last_candidate_fraction = float("nan")
+
+    def _buffer(self, array: np.ndarray) -> cl.Buffer:
+        return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                         hostbuf=np.ascontiguousarray(array))
+
+    def _geometry(self, geo: DiskGeometry) -> dict[str, cl.Buffer]:
+        """Device copies of a disk's layout, kept while the same disk comes back."""
+        if self._geometry_key is not geo:
+            padded_n = geo.padded(geo.normals)
+            self._buffers = {
+                "nx": self._buffer(geo.normals[0]), "ny": self._buffer(geo.normals[1]),
+                "nz": self._buffer(geo.normals[2]),
+                "pnx": self._buffer(padded_n[0]), "pny": self._buffer(padded_n[1]),
+                "pnz": self._buffer(padded_n[2]),
+                "cone": self._buffer(geo.cone), "cone_cs": self._buffer(geo.cone_cs),
+            }
+            self._geometry_key = geo
+        return self._buffers
+
+    def apply(self, op: str, values: np.ndarray, geo: DiskGeometry, *, method: str = "blocks") -> np.ndarray:
+        """Erode or dilate compact values (3, m) ≥ 0; returns (3, m) float32."""
+        if method not in METHODS:
+            raise ValueError(f"unknown opening method {method!r}; choose from {', '.join(METHODS)}")
+        values = np.ascontiguousarray(values, dtype=np.float32)
+        if method == "reference":
+            return self._reference(op, values, geo)
+        if op == "dilate":
+            return self._dilate_blocks(values, geo)
+        # erode(v) = 1 / D(1 / v): see dilate_blocks in kernels/morphology.cl.
+        with np.errstate(divide="ignore"):
+            dilated = self._dilate_blocks(np.float32(1.0) / values, geo)
+            return (np.float32(1.0) / dilated).astype(np.float32)
+
+    def _reference(self, op: str, values: np.ndarray, geo: DiskGeometry) -> np.ndarray:
+        buffers = self._geometry(geo)
+        out = np.empty_like(values)
+        out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        self.kernels[op]["morph_reference"](
+            self.queue, (round_up(geo.m, REFERENCE_LOCAL),), (REFERENCE_LOCAL,), np.int32(geo.m),
+            buffers["nx"], buffers["ny"], buffers["nz"], self._buffer(values), out_buf)
+        cl.enqueue_copy(self.queue, out, out_buf)
+        return out
+
+    def _dilate_blocks(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
+        """max_q w_q (n_p·n_q) by branch and bound; w ≥ 0, +inf allowed."""
+        buffers = self._geometry(geo)
+        kernels = self.kernels["dilate"]
+        offset_buf, cand_buf = self._candidates(w, geo, buffers)
+        padded = geo.padded(w)
+        out = np.empty_like(padded)
+        out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        kernels["dilate_blocks"](self.queue, (geo.nblocks * 16,), (16,), np.int32(padded.shape[1]),
+                                 buffers["pnx"], buffers["pny"], buffers["pnz"], self._buffer(padded),
+                                 offset_buf, cand_buf, out_buf)
+        cl.enqueue_copy(self.queue, out, out_buf)
+        return np.ascontiguousarray(out[:, geo.padded_index])
+
+    def _candidates(self, w, geo, buffers):
+        """Block statistics on the host; bounds and surviving blocks on the device."""
+        nblocks = geo.nblocks
+        block_of = np.repeat(np.arange(nblocks), geo.count)
+        padded = np.full((3, nblocks, SLOTS), -np.inf, dtype=np.float32)
+        padded[:, block_of, geo.slot] = w
+        arg = np.argmax(padded, axis=2)                                   # (3, K)
+        ext = np.take_along_axis(padded, arg[..., None], axis=2)[..., 0]
+        padded[:, block_of, geo.slot] = -w
+        own = -padded.max(axis=2)                                         # block minima
+        ext_n = np.zeros((3, nblocks, 4), dtype=np.float32)
+        ext_n[..., :3] = geo.normals[:, geo.start[:-1][None, :] + arg].transpose(1, 2, 0)
+        ext_buf = self._buffer(ext.astype(np.float32))
+        mf = cl.mem_flags
+        bound_buf = cl.Buffer(self.ctx, mf.READ_WRITE, 3 * nblocks * 4)
+        best_buf = cl.Buffer(self.ctx, mf.READ_WRITE, 3 * nblocks * 4)
+        count = np.empty(nblocks, dtype=np.int32)
+        count_buf = cl.Buffer(self.ctx, mf.WRITE_ONLY, count.nbytes)
+        kernels = self.kernels["dilate"]
+        local, k = 16, np.int32(nblocks)
+        kernels["block_bounds"](self.queue, (round_up(nblocks, local),), (local,), k,
+                                buffers["cone"], buffers["cone_cs"], ext_buf, self._buffer(ext_n),
+                                self._buffer(own.astype(np.float32)), bound_buf, best_buf, count_buf)
+        cl.enqueue_copy(self.queue, count, count_buf)
+        offset = np.zeros(nblocks + 1, dtype=np.int32)
+        np.cumsum(count, out=offset[1:])
+        offset_buf = self._buffer(offset)
+        cand_buf = cl.Buffer(self.ctx, mf.READ_WRITE, max(int(offset[-1]), 1) * 4)
+        kernels["block_candidates"](self.queue, (round_up(nblocks, local),), (local,), k,
+                                    buffers["cone"], buffers["cone_cs"], ext_buf,
+                                    bound_buf, best_buf, offset_buf, cand_buf)
+        self.last_candidate_fraction = float(offset[-1]) / float(nblocks) ** 2
+        log.debug("%.2f%% of block pairs survive the bounds", 100 * self.last_candidate_fraction)
+        return offset_buf, cand_buf
+
+
+@functools.lru_cache(maxsize=None)
+def _morphology(ctx: cl.Context) -> Morphology:
+    return Morphology(ctx)
+
+
+@dataclass
+class Separation:
+    """Result of :func:`separate`: the two components and what it cost."""
+
+    low: np.ndarray
+    high: np.ndarray
+    eroded: np.ndarray
+    method: str
+    timings_s: dict
+
+
+def opening_compact(ctx: cl.Context, values: np.ndarray, geo: DiskGeometry, *,
+                    method: str = "blocks") -> tuple[np.ndarray, np.ndarray]:
+    """Erosion and opening of compact values (3, m); returns (eroded, opened)."""
+    morph = _morphology(ctx)
+    eroded = morph.apply("erode", values, geo, method=method)
+    opened = morph.apply("dilate", eroded, geo, method=method)
+    return eroded, opened
+
+
+def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blocks") -> Separation:
+    """Split a MatCap into low- and high-frequency components (paper §4.1).
+
+    Parameters
+    ----------
+    ctx : pyopencl.Context
+        Where the erosion and dilation run.
+    rgb : ndarray, shape (H, W, 3)
+        Linear MatCap; negative values (lossy-compression noise) are taken as 0.
+    disk : Disk
+        The sphere; pixels outside it take no part and come out as 0.
+    method : {"blocks", "reference"}, keyword-only
+        Exact branch and bound (default) or the brute-force definition.
+
+    Returns
+    -------
+    Separation
+        ``low`` = opening, ``high`` = input − opening, both (H, W, 3) float32
+        and ≥ 0, with ``low + high`` equal to the clamped input on the disk.
+    """
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[:2] != (disk.height, disk.width):
+        raise ValueError(f"expected an image of shape ({disk.height}, {disk.width}, 3), got {rgb.shape}")
+    t0 = time.perf_counter()
+    geo = disk_geometry(disk)
+    clamped = np.maximum(np.asarray(rgb, dtype=np.float32), 0.0)
+    values = np.ascontiguousarray(clamped[geo.rows, geo.cols].T)
+    t1 = time.perf_counter()
+    morph = _morphology(ctx)
+    eroded_c = morph.apply("erode", values, geo, method=method)
+    t2 = time.perf_counter()
+    low_c = morph.apply("dilate", eroded_c, geo, method=method)
+    # Float rounding of v·(n·n) may push the opening a hair above the input.
+    low_c = np.minimum(low_c, values)
+    t3 = time.perf_counter()
+    low = np.zeros_like(clamped)
+    eroded = np.zeros_like(clamped)
+    low[geo.rows, geo.cols] = low_c.T
+    eroded[geo.rows, geo.cols] = eroded_c.T
+    mask = np.zeros(clamped.shape[:2], dtype=bool)
+    mask[geo.rows, geo.cols] = True
+    high = np.where(mask[..., None], clamped - low, 0.0).astype(np.float32)
+    t4 = time.perf_counter()
+    timings = {"erode": t2 - t1, "dilate": t3 - t2, "layout": (t1 - t0) + (t4 - t3)}
+    return Separation(low=low, high=high, eroded=eroded, method=method, timings_s=timings)

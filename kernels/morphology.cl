@@ -1,0 +1,228 @@
+/* Hemispherical erosion and dilation of a MatCap (paper section 4.1).
+ *
+ *   erode(p)  = min_{q : n_p.n_q > 0} v_q / (n_p . n_q)
+ *   dilate(p) = max_{q : n_p.n_q > 0} v_q * (n_p . n_q)
+ *
+ * per colour channel, over every disk pixel q.  Built twice: -DDILATE=1 gives
+ * the dilation, -DDILATE=0 the erosion.  Disk pixels come as a compact list
+ * (structure of arrays nx, ny, nz; values v[c * m + q] for channel c) in
+ * block-major order: block k holds the pixels start[k] .. start[k] + count[k].
+ *
+ * Values are >= 0 (the caller clamps), so for the dilation a pair with
+ * n_p.n_q <= 0 contributes v_q * (n_p.n_q) <= 0 <= the self term and needs no
+ * test; the erosion must skip such pairs.
+ *
+ * Two ways to evaluate the same definition:
+ *  - morph_reference: one work item per query pixel, all m pixels: O(m^2).
+ *  - block_bounds / block_candidates / morph_blocks: exact branch and bound
+ *    over square blocks of pixels.  Each block has a cone (centre c, angle
+ *    beta) bounding its normals and per-channel extreme values, so for a
+ *    query block T and a source block N the value any pair can reach is
+ *    bounded by the extreme value and the smallest possible angle between
+ *    the cones.  A bound every pixel of T is sure to reach (the extreme pixel
+ *    of some block, at the largest angle it can be from T) prunes the blocks
+ *    that cannot beat it; the survivors are evaluated exactly, by the same
+ *    arithmetic as the reference, so both give the same floats.
+ */
+#include "common.h"
+
+#ifndef DILATE
+#error "build with -DDILATE=0 (erosion) or -DDILATE=1 (dilation)"
+#endif
+
+#define INF_F __builtin_inff()
+
+#if DILATE
+#define START_VALUE (-INF_F)
+/* dilate: keep the largest v * d */
+#define ACCUMULATE(r, v, d) { float t_ = (v) * (d); r = t_ > r ? t_ : r; }
+#else
+#define START_VALUE INF_F
+/* erode: keep the smallest v / d over pairs in the same hemisphere */
+#define ACCUMULATE(r, v, d) { float t_ = (d) > 0.0f ? (v) / (d) : INF_F; r = t_ < r ? t_ : r; }
+#endif
+
+/* ---------------------------------------------------------------- reference */
+
+/* One work item: query pixel p = get_global_id(0) < m; out[c * m + p]. */
+__kernel void morph_reference(const int m,
+                              __global const float *nx, __global const float *ny,
+                              __global const float *nz, __global const float *v,
+                              __global float *out)
+{
+    const int p = get_global_id(0);
+    if (p >= m) return;
+    const float px = nx[p], py = ny[p], pz = nz[p];
+    float r0 = START_VALUE, r1 = START_VALUE, r2 = START_VALUE;
+    for (int q = 0; q < m; ++q) {
+        const float d = pair_dot(px, py, pz, nx[q], ny[q], nz[q]);
+        ACCUMULATE(r0, v[q], d);
+        ACCUMULATE(r1, v[m + q], d);
+        ACCUMULATE(r2, v[2 * m + q], d);
+    }
+    out[p] = r0;
+    out[m + p] = r1;
+    out[2 * m + p] = r2;
+}
+
+/* ------------------------------------------------------------ branch & bound */
+
+/* Cosine of the smallest angle possible between a normal in cone (c1, b1) and
+ * one in cone (c2, b2): cos(max(0, a - b1 - b2)) with cos a = c1.c2, from the
+ * cosines and sines of the cone angles (no trigonometric calls). */
+inline float cos_closest(float ca, float cb1, float sb1, float cb2, float sb2)
+{
+    const float cb = cb1 * cb2 - sb1 * sb2;   /* cos(b1 + b2) */
+    const float sb = sb1 * cb2 + cb1 * sb2;   /* sin(b1 + b2) */
+    if (ca >= cb) return 1.0f;
+    const float s2 = 1.0f - ca * ca;
+    const float sa = s2 > 0.0f ? sqrt_f(s2) : 0.0f;
+    return ca * cb + sa * sb;
+}
+
+/* Cosine of the largest angle possible between a normal in cone (c, b) and
+ * the fixed normal m: cos(a + b) with cos a = c.m (may go negative). */
+inline float cos_farthest(float ca, float cb, float sb)
+{
+    const float s2 = 1.0f - ca * ca;
+    const float sa = s2 > 0.0f ? sqrt_f(s2) : 0.0f;
+    return ca * cb - sa * sb;
+}
+
+/* Bound that every pixel of a query block reaches through the largest value
+ * e of a source block, seen at cosine cf at worst. */
+inline float reachable(float e, float cf)
+{
+    return cf > 0.0f ? e * cf : 0.0f;
+}
+
+/* Keep a source block whose best case e * cc could beat the reachable bound
+ * b; the tiny relative slack covers rounding of |n|^2 around 1. */
+inline int may_beat(float e, float cc, float b)
+{
+    return e * cc > b * (1.0f - 1e-6f);
+}
+
+/* Block cones come as cone[k] = (cx, cy, cz, beta) with the cosine and sine
+ * of beta in cone_cs[k]; ext[c * K + k] is the largest value of channel c in
+ * block k, at the pixel of normal ext_n[c * K + k]; own[c * K + k] is its
+ * smallest, which each pixel of the block reaches through itself. */
+
+/* One work item per query block T: the bound per channel that all its pixels
+ * reach, the block that gives it, and how many source blocks survive. */
+__kernel void block_bounds(const int nblocks,
+                           __global const float4 *cone, __global const float2 *cone_cs,
+                           __global const float *ext, __global const float4 *ext_n,
+                           __global const float *own,
+                           __global float *bound, __global int *best,
+                           __global int *count)
+{
+    const int t = get_global_id(0);
+    if (t >= nblocks) return;
+    const float4 ct = cone[t];
+    const float2 cst = cone_cs[t];
+    float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
+    int k0 = t, k1 = t, k2 = t;
+    for (int k = 0; k < nblocks; ++k) {
+        const float4 m0 = ext_n[k], m1 = ext_n[nblocks + k], m2 = ext_n[2 * nblocks + k];
+        const float r0 = reachable(ext[k], cos_farthest(ct.x * m0.x + ct.y * m0.y + ct.z * m0.z, cst.x, cst.y));
+        const float r1 = reachable(ext[nblocks + k], cos_farthest(ct.x * m1.x + ct.y * m1.y + ct.z * m1.z, cst.x, cst.y));
+        const float r2 = reachable(ext[2 * nblocks + k], cos_farthest(ct.x * m2.x + ct.y * m2.y + ct.z * m2.z, cst.x, cst.y));
+        if (r0 > b0) { b0 = r0; k0 = k; }
+        if (r1 > b1) { b1 = r1; k1 = k; }
+        if (r2 > b2) { b2 = r2; k2 = k; }
+    }
+    int n = 0;
+    for (int k = 0; k < nblocks; ++k) {
+        const float4 cn = cone[k];
+        const float2 csn = cone_cs[k];
+        const float cc = cos_closest(ct.x * cn.x + ct.y * cn.y + ct.z * cn.z, cst.x, cst.y, csn.x, csn.y);
+        const int keep = k == t || k == k0 || k == k1 || k == k2
+            || may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
+            || may_beat(ext[2 * nblocks + k], cc, b2);
+        n += keep;
+    }
+    bound[t] = b0; bound[nblocks + t] = b1; bound[2 * nblocks + t] = b2;
+    best[t] = k0; best[nblocks + t] = k1; best[2 * nblocks + t] = k2;
+    count[t] = n;
+}
+
+/* One work item per query block T: write the indices of its surviving source
+ * blocks at offset[T] (same test as block_bounds, given its results). */
+__kernel void block_candidates(const int nblocks,
+                               __global const float4 *cone, __global const float2 *cone_cs,
+                               __global const float *ext,
+                               __global const float *bound, __global const int *best,
+                               __global const int *offset, __global int *candidates)
+{
+    const int t = get_global_id(0);
+    if (t >= nblocks) return;
+    const float4 ct = cone[t];
+    const float2 cst = cone_cs[t];
+    const float b0 = bound[t], b1 = bound[nblocks + t], b2 = bound[2 * nblocks + t];
+    const int k0 = best[t], k1 = best[nblocks + t], k2 = best[2 * nblocks + t];
+    int n = offset[t];
+    for (int k = 0; k < nblocks; ++k) {
+        const float4 cn = cone[k];
+        const float2 csn = cone_cs[k];
+        const float cc = cos_closest(ct.x * cn.x + ct.y * cn.y + ct.z * cn.z, cst.x, cst.y, csn.x, csn.y);
+        const int keep = k == t || k == k0 || k == k1 || k == k2
+            || may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
+            || may_beat(ext[2 * nblocks + k], cc, b2);
+        if (keep) candidates[n++] = k;
+    }
+}
+
+/* One work group of 16 work items per query block T; each work item owns four
+ * of its 64 pixel slots (lid, lid + 16, lid + 32, lid + 48) and runs through
+ * the surviving source blocks 16 pixels at a time.  Blocks are padded to 64
+ * slots with zero normals and zero values, which can never win a maximum.
+ *
+ * Only the dilation D(w)(p) = max_q w_q (n_p . n_q) runs here: the erosion is
+ * 1 / D(1 / v), since min_q v_q / d = 1 / max_q d / v_q over d > 0, and pairs
+ * with d <= 0 give d / v_q <= 0 (or NaN for 0 * inf, which ?: ignores) below
+ * the self term.  That trades three divisions per pair for one per pixel. */
+#define SLOTS 64
+#define DILATE16(r, w, d) { float16 t_ = (w) * (d); r = t_ > r ? t_ : r; }
+
+inline float hmax16(float16 a)
+{
+    float8 b = a.lo > a.hi ? a.lo : a.hi;
+    float4 c = b.lo > b.hi ? b.lo : b.hi;
+    float2 e = c.lo > c.hi ? c.lo : c.hi;
+    return e.x > e.y ? e.x : e.y;
+}
+
+#define QUERY_DECL(i) \
+    const int s##i = t * SLOTS + lid + 16 * i; \
+    const float px##i = nx[s##i], py##i = ny[s##i], pz##i = nz[s##i]; \
+    float16 a##i = (float16)(-INF_F), b##i = (float16)(-INF_F), c##i = (float16)(-INF_F);
+
+#define QUERY_STEP(i) { \
+    const float16 d = (float16)(px##i) * NX + (float16)(py##i) * NY + (float16)(pz##i) * NZ; \
+    DILATE16(a##i, W0, d); DILATE16(b##i, W1, d); DILATE16(c##i, W2, d); }
+
+#define QUERY_STORE(i) \
+    out[s##i] = hmax16(a##i); out[n + s##i] = hmax16(b##i); out[2 * n + s##i] = hmax16(c##i);
+
+__kernel void dilate_blocks(const int n,
+                            __global const float *nx, __global const float *ny,
+                            __global const float *nz, __global const float *w,
+                            __global const int *offset, __global const int *candidates,
+                            __global float *out)
+{
+    const int t = get_group_id(0);
+    const int lid = get_local_id(0);
+    QUERY_DECL(0) QUERY_DECL(1) QUERY_DECL(2) QUERY_DECL(3)
+    const int c_end = offset[t + 1];
+    for (int c = offset[t]; c < c_end; ++c) {
+        const int base = candidates[c] * SLOTS;
+        for (int chunk = 0; chunk < SLOTS; chunk += 16) {
+            const int q = (base + chunk) / 16;
+            const float16 NX = vload16(q, nx), NY = vload16(q, ny), NZ = vload16(q, nz);
+            const float16 W0 = vload16(q, w), W1 = vload16(q, w + n), W2 = vload16(q, w + 2 * n);
+            QUERY_STEP(0) QUERY_STEP(1) QUERY_STEP(2) QUERY_STEP(3)
+        }
+    }
+    QUERY_STORE(0) QUERY_STORE(1) QUERY_STORE(2) QUERY_STORE(3)
+}
