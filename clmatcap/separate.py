@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 METHODS = ("blocks", "reference")
 BLOCK = 8
 SLOTS = BLOCK * BLOCK
+SUPER = 4               # blocks per super-block side
 # Cone angles are widened by this much (radians) so float rounding in the
 # bounds can never prune a block that holds the true extremum.
 CONE_SLACK = 2e-3
@@ -56,6 +57,13 @@ class DiskGeometry:
     slot: np.ndarray        # (m,) position of each pixel inside its block
     cone: np.ndarray        # (K, 4) float32: centre xyz, angle
     cone_cs: np.ndarray     # (K, 2) float32: cos, sin of the angle
+    sstart: np.ndarray      # (S + 1,) int32: super-block s holds blocks sstart[s]..sstart[s+1]-1
+    scone: np.ndarray       # (S, 4) float32
+    scone_cs: np.ndarray    # (S, 2) float32
+
+    @property
+    def nsupers(self) -> int:
+        return self.sstart.size - 1
 
     @property
     def padded_index(self) -> np.ndarray:
@@ -77,35 +85,63 @@ class DiskGeometry:
         return self.count.size
 
 
+def _cones(normals: np.ndarray, first: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half-angle (widened by CONE_SLACK) of consecutive groups of unit normals (3, m)."""
+    mean = np.add.reduceat(normals, first, axis=1)
+    centre = mean / np.linalg.norm(mean, axis=0, keepdims=True)
+    cosines = np.einsum("im,im->m", np.repeat(centre, count, axis=1), normals)
+    angle = np.arccos(np.clip(np.minimum.reduceat(cosines, first), -1.0, 1.0))
+    return centre, np.minimum(angle + CONE_SLACK, np.pi / 2)
+
+
+def _cone_arrays(centre: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    cone = np.concatenate([centre.T, angle[:, None]], axis=1).astype(np.float32)
+    cone_cs = np.stack([np.cos(angle), np.sin(angle)], axis=1).astype(np.float32)
+    return cone, cone_cs
+
+
 @functools.lru_cache(maxsize=16)
 def disk_geometry(disk: Disk, block: int = BLOCK) -> DiskGeometry:
-    """Compact block-major layout of a disk's pixels (cached: it depends on the disk only)."""
+    """Block-major layout of a disk's pixels with block and super-block cones.
+
+    Cached: it depends on the disk only, so a library of same-size MatCaps
+    computes it once.
+    """
     normals, mask = disk_normals(disk)
     rows, cols = np.nonzero(mask)
     if rows.size == 0:
         raise ValueError(f"disk {disk} holds no pixel")
-    y0, x0 = rows.min(), cols.min()
-    bx = (cols - x0) // block
-    by = (rows - y0) // block
-    nbx = bx.max() + 1
-    block_id = by * nbx + bx
-    order = np.lexsort((cols, rows, block_id))
-    rows, cols, block_id = rows[order], cols[order], block_id[order]
+    bx = (cols - cols.min()) // block
+    by = (rows - rows.min()) // block
+    block_id = by * (bx.max() + 1) + bx
+    sx, sy = bx // SUPER, by // SUPER
+    super_id = sy * (sx.max() + 1) + sx
+    order = np.lexsort((cols, rows, block_id, super_id))
+    rows, cols, block_id, super_id = rows[order], cols[order], block_id[order], super_id[order]
     _, first, count = np.unique(block_id, return_index=True, return_counts=True)
-    nblocks = count.size
+    # np.unique sorts by block id; the layout is ordered by (super, block): re-sort.
+    first_order = np.argsort(first)
+    first, count = first[first_order], count[first_order]
     start = np.append(first, rows.size).astype(np.int32)
     slot = np.arange(rows.size) - np.repeat(first, count)
     n = normals[rows, cols].T.astype(np.float64)             # (3, m)
-    mean = np.add.reduceat(n, first, axis=1)
-    centre = mean / np.linalg.norm(mean, axis=0, keepdims=True)
-    cosines = np.einsum("im,im->m", np.repeat(centre, count, axis=1), n)
-    angle = np.arccos(np.clip(np.minimum.reduceat(cosines, first), -1.0, 1.0))
-    angle = np.minimum(angle + CONE_SLACK, np.pi / 2)
-    cone = np.concatenate([centre.T, angle[:, None]], axis=1).astype(np.float32)
-    cone_cs = np.stack([np.cos(angle), np.sin(angle)], axis=1).astype(np.float32)
-    log.debug("disk geometry: %d pixels in %d blocks of %d²", rows.size, nblocks, block)
+    centre, angle = _cones(n, first, count)
+    cone, cone_cs = _cone_arrays(centre, angle)
+    block_super = super_id[first]
+    _, sfirst = np.unique(block_super, return_index=True)
+    sfirst = np.sort(sfirst)
+    scount = np.diff(np.append(sfirst, block_super.size))
+    # A super-block's cone holds its blocks' cones.
+    s_mean = np.add.reduceat(centre * count, sfirst, axis=1)
+    s_centre = s_mean / np.linalg.norm(s_mean, axis=0, keepdims=True)
+    spread = np.arccos(np.clip(np.einsum("im,im->m", np.repeat(s_centre, scount, axis=1), centre), -1, 1))
+    s_angle = np.minimum(np.maximum.reduceat(spread + angle, sfirst), np.pi / 2)
+    scone, scone_cs = _cone_arrays(s_centre, s_angle)
+    log.debug("disk geometry: %d pixels, %d blocks of %d², %d super-blocks",
+              rows.size, count.size, block, sfirst.size)
     return DiskGeometry(rows, cols, np.ascontiguousarray(n, dtype=np.float32),
-                        start, count.astype(np.int32), slot, cone, cone_cs)
+                        start, count.astype(np.int32), slot, cone, cone_cs,
+                        np.append(sfirst, count.size).astype(np.int32), scone, scone_cs)
 
 
 class Morphology:
@@ -136,6 +172,8 @@ class Morphology:
                 "pnx": self._buffer(padded_n[0]), "pny": self._buffer(padded_n[1]),
                 "pnz": self._buffer(padded_n[2]),
                 "cone": self._buffer(geo.cone), "cone_cs": self._buffer(geo.cone_cs),
+                "scone": self._buffer(geo.scone), "scone_cs": self._buffer(geo.scone_cs),
+                "sstart": self._buffer(geo.sstart),
             }
             self._geometry_key = geo
         return self._buffers
@@ -167,20 +205,20 @@ class Morphology:
     def _dilate_blocks(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
         """max_q w_q (n_p·n_q) by branch and bound; w ≥ 0, +inf allowed."""
         buffers = self._geometry(geo)
-        kernels = self.kernels["dilate"]
-        offset_buf, cand_buf = self._candidates(w, geo, buffers)
+        ext_buf, offset_buf, cand_buf = self._candidates(w, geo, buffers)
         padded = geo.padded(w)
         out = np.empty_like(padded)
         out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        kernels["dilate_blocks"](self.queue, (geo.nblocks * 16,), (16,), np.int32(padded.shape[1]),
-                                 buffers["pnx"], buffers["pny"], buffers["pnz"], self._buffer(padded),
-                                 offset_buf, cand_buf, out_buf)
+        self.kernels["dilate"]["dilate_blocks"](
+            self.queue, (geo.nblocks * 16,), (16,), np.int32(padded.shape[1]), np.int32(geo.nblocks),
+            buffers["pnx"], buffers["pny"], buffers["pnz"], self._buffer(padded),
+            buffers["cone"], buffers["cone_cs"], ext_buf, offset_buf, cand_buf, out_buf)
         cl.enqueue_copy(self.queue, out, out_buf)
         return np.ascontiguousarray(out[:, geo.padded_index])
 
     def _candidates(self, w, geo, buffers):
         """Block statistics on the host; bounds and surviving blocks on the device."""
-        nblocks = geo.nblocks
+        nblocks, nsupers = geo.nblocks, geo.nsupers
         block_of = np.repeat(np.arange(nblocks), geo.count)
         padded = np.full((3, nblocks, SLOTS), -np.inf, dtype=np.float32)
         padded[:, block_of, geo.slot] = w
@@ -190,28 +228,35 @@ class Morphology:
         own = -padded.max(axis=2)                                         # block minima
         ext_n = np.zeros((3, nblocks, 4), dtype=np.float32)
         ext_n[..., :3] = geo.normals[:, geo.start[:-1][None, :] + arg].transpose(1, 2, 0)
+        # Super-block maxima, the block holding each, and its extreme normal.
+        sfirst = geo.sstart[:-1]
+        block_super = np.repeat(np.arange(nsupers), np.diff(geo.sstart))
+        sext = np.maximum.reduceat(ext, sfirst, axis=1)
+        is_max = ext == sext[:, block_super]
+        candidates = np.where(is_max, np.arange(nblocks)[None, :], nblocks)
+        sbest = np.minimum.reduceat(candidates, sfirst, axis=1).astype(np.int32)
+        sext_n = np.take_along_axis(ext_n, sbest[..., None].astype(np.int64), axis=1)
         ext_buf = self._buffer(ext.astype(np.float32))
-        mf = cl.mem_flags
-        bound_buf = cl.Buffer(self.ctx, mf.READ_WRITE, 3 * nblocks * 4)
-        best_buf = cl.Buffer(self.ctx, mf.READ_WRITE, 3 * nblocks * 4)
+        args = [np.int32(nblocks), np.int32(nsupers), None,
+                buffers["cone"], buffers["cone_cs"], ext_buf, self._buffer(own.astype(np.float32)),
+                buffers["scone"], buffers["scone_cs"], self._buffer(sext.astype(np.float32)),
+                self._buffer(sext_n), self._buffer(sbest), buffers["sstart"]]
+        kernel = self.kernels["dilate"]["block_candidates"]
+        local = 16
         count = np.empty(nblocks, dtype=np.int32)
-        count_buf = cl.Buffer(self.ctx, mf.WRITE_ONLY, count.nbytes)
-        kernels = self.kernels["dilate"]
-        local, k = 16, np.int32(nblocks)
-        kernels["block_bounds"](self.queue, (round_up(nblocks, local),), (local,), k,
-                                buffers["cone"], buffers["cone_cs"], ext_buf, self._buffer(ext_n),
-                                self._buffer(own.astype(np.float32)), bound_buf, best_buf, count_buf)
+        count_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, count.nbytes)
+        args[2] = np.int32(0)
+        kernel(self.queue, (round_up(nblocks, local),), (local,), *args, count_buf, count_buf, count_buf)
         cl.enqueue_copy(self.queue, count, count_buf)
         offset = np.zeros(nblocks + 1, dtype=np.int32)
         np.cumsum(count, out=offset[1:])
         offset_buf = self._buffer(offset)
-        cand_buf = cl.Buffer(self.ctx, mf.READ_WRITE, max(int(offset[-1]), 1) * 4)
-        kernels["block_candidates"](self.queue, (round_up(nblocks, local),), (local,), k,
-                                    buffers["cone"], buffers["cone_cs"], ext_buf,
-                                    bound_buf, best_buf, offset_buf, cand_buf)
+        cand_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, max(int(offset[-1]), 1) * 4)
+        args[2] = np.int32(1)
+        kernel(self.queue, (round_up(nblocks, local),), (local,), *args, count_buf, offset_buf, cand_buf)
         self.last_candidate_fraction = float(offset[-1]) / float(nblocks) ** 2
         log.debug("%.2f%% of block pairs survive the bounds", 100 * self.last_candidate_fraction)
-        return offset_buf, cand_buf
+        return ext_buf, offset_buf, cand_buf
 
 
 @functools.lru_cache(maxsize=None)

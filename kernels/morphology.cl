@@ -103,19 +103,29 @@ inline int may_beat(float e, float cc, float b)
     return e * cc > b * (1.0f - 1e-6f);
 }
 
-/* Block cones come as cone[k] = (cx, cy, cz, beta) with the cosine and sine
- * of beta in cone_cs[k]; ext[c * K + k] is the largest value of channel c in
- * block k, at the pixel of normal ext_n[c * K + k]; own[c * K + k] is its
- * smallest, which each pixel of the block reaches through itself. */
+/* Cones: cone[k] = (centre xyz, angle) with the angle's cosine and sine in
+ * cone_cs[k].  ext[c * K + k] is the largest value of channel c in block k,
+ * at the pixel of normal ext_n[c * K + k]; own[c * K + k] is its smallest,
+ * which every pixel of the block reaches through itself.  Super-blocks (4 x 4
+ * blocks) have the same, plus the block holding their extreme (sbest) and
+ * their blocks sstart[s] .. sstart[s + 1] - 1. */
 
-/* One work item per query block T: the bound per channel that all its pixels
- * reach, the block that gives it, and how many source blocks survive. */
-__kernel void block_bounds(const int nblocks,
-                           __global const float4 *cone, __global const float2 *cone_cs,
-                           __global const float *ext, __global const float4 *ext_n,
-                           __global const float *own,
-                           __global float *bound, __global int *best,
-                           __global int *count)
+#define CONE_DOT(a, b) ((a).x * (b).x + (a).y * (b).y + (a).z * (b).z)
+
+/* One work item per query block T: the bound b_c that all its pixels reach
+ * (and the block k_c that gives it), then the source blocks that may beat
+ * it, found by descending from the super-blocks.  With write == 0 it counts
+ * them into count[T]; with write == 1 it lists them from offset[T] on, the
+ * blocks T, k_0, k_1, k_2 first so that the evaluation starts from a good
+ * bound. */
+__kernel void block_candidates(const int nblocks, const int nsupers, const int write,
+                               __global const float4 *cone, __global const float2 *cone_cs,
+                               __global const float *ext, __global const float *own,
+                               __global const float4 *scone, __global const float2 *scone_cs,
+                               __global const float *sext, __global const float4 *sext_n,
+                               __global const int *sbest, __global const int *sstart,
+                               __global int *count, __global const int *offset,
+                               __global int *candidates)
 {
     const int t = get_global_id(0);
     if (t >= nblocks) return;
@@ -123,60 +133,46 @@ __kernel void block_bounds(const int nblocks,
     const float2 cst = cone_cs[t];
     float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
     int k0 = t, k1 = t, k2 = t;
-    for (int k = 0; k < nblocks; ++k) {
-        const float4 m0 = ext_n[k], m1 = ext_n[nblocks + k], m2 = ext_n[2 * nblocks + k];
-        const float r0 = reachable(ext[k], cos_farthest(ct.x * m0.x + ct.y * m0.y + ct.z * m0.z, cst.x, cst.y));
-        const float r1 = reachable(ext[nblocks + k], cos_farthest(ct.x * m1.x + ct.y * m1.y + ct.z * m1.z, cst.x, cst.y));
-        const float r2 = reachable(ext[2 * nblocks + k], cos_farthest(ct.x * m2.x + ct.y * m2.y + ct.z * m2.z, cst.x, cst.y));
-        if (r0 > b0) { b0 = r0; k0 = k; }
-        if (r1 > b1) { b1 = r1; k1 = k; }
-        if (r2 > b2) { b2 = r2; k2 = k; }
+    for (int s = 0; s < nsupers; ++s) {
+        const float r0 = reachable(sext[s], cos_farthest(CONE_DOT(ct, sext_n[s]), cst.x, cst.y));
+        const float r1 = reachable(sext[nsupers + s], cos_farthest(CONE_DOT(ct, sext_n[nsupers + s]), cst.x, cst.y));
+        const float r2 = reachable(sext[2 * nsupers + s], cos_farthest(CONE_DOT(ct, sext_n[2 * nsupers + s]), cst.x, cst.y));
+        if (r0 > b0) { b0 = r0; k0 = sbest[s]; }
+        if (r1 > b1) { b1 = r1; k1 = sbest[nsupers + s]; }
+        if (r2 > b2) { b2 = r2; k2 = sbest[2 * nsupers + s]; }
     }
-    int n = 0;
-    for (int k = 0; k < nblocks; ++k) {
-        const float4 cn = cone[k];
-        const float2 csn = cone_cs[k];
-        const float cc = cos_closest(ct.x * cn.x + ct.y * cn.y + ct.z * cn.z, cst.x, cst.y, csn.x, csn.y);
-        const int keep = k == t || k == k0 || k == k1 || k == k2
-            || may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
-            || may_beat(ext[2 * nblocks + k], cc, b2);
-        n += keep;
+    int n = write ? offset[t] : 0;
+    /* the blocks that give the bounds come first, without repeats */
+    const int first[4] = {t, k0, k1, k2};
+    for (int i = 0; i < 4; ++i) {
+        int seen = 0;
+        for (int j = 0; j < i; ++j) seen |= first[j] == first[i];
+        if (!seen) { if (write) candidates[n] = first[i]; ++n; }
     }
-    bound[t] = b0; bound[nblocks + t] = b1; bound[2 * nblocks + t] = b2;
-    best[t] = k0; best[nblocks + t] = k1; best[2 * nblocks + t] = k2;
-    count[t] = n;
-}
-
-/* One work item per query block T: write the indices of its surviving source
- * blocks at offset[T] (same test as block_bounds, given its results). */
-__kernel void block_candidates(const int nblocks,
-                               __global const float4 *cone, __global const float2 *cone_cs,
-                               __global const float *ext,
-                               __global const float *bound, __global const int *best,
-                               __global const int *offset, __global int *candidates)
-{
-    const int t = get_global_id(0);
-    if (t >= nblocks) return;
-    const float4 ct = cone[t];
-    const float2 cst = cone_cs[t];
-    const float b0 = bound[t], b1 = bound[nblocks + t], b2 = bound[2 * nblocks + t];
-    const int k0 = best[t], k1 = best[nblocks + t], k2 = best[2 * nblocks + t];
-    int n = offset[t];
-    for (int k = 0; k < nblocks; ++k) {
-        const float4 cn = cone[k];
-        const float2 csn = cone_cs[k];
-        const float cc = cos_closest(ct.x * cn.x + ct.y * cn.y + ct.z * cn.z, cst.x, cst.y, csn.x, csn.y);
-        const int keep = k == t || k == k0 || k == k1 || k == k2
-            || may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
-            || may_beat(ext[2 * nblocks + k], cc, b2);
-        if (keep) candidates[n++] = k;
+    for (int s = 0; s < nsupers; ++s) {
+        const float cs = cos_closest(CONE_DOT(ct, scone[s]), cst.x, cst.y, scone_cs[s].x, scone_cs[s].y);
+        if (!(may_beat(sext[s], cs, b0) || may_beat(sext[nsupers + s], cs, b1)
+              || may_beat(sext[2 * nsupers + s], cs, b2)))
+            continue;
+        for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
+            if (k == t || k == k0 || k == k1 || k == k2) continue;
+            const float cc = cos_closest(CONE_DOT(ct, cone[k]), cst.x, cst.y, cone_cs[k].x, cone_cs[k].y);
+            if (may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
+                || may_beat(ext[2 * nblocks + k], cc, b2)) {
+                if (write) candidates[n] = k;
+                ++n;
+            }
+        }
     }
+    if (!write) count[t] = n;
 }
 
 /* One work group of 16 work items per query block T; each work item owns four
  * of its 64 pixel slots (lid, lid + 16, lid + 32, lid + 48) and runs through
- * the surviving source blocks 16 pixels at a time.  Blocks are padded to 64
- * slots with zero normals and zero values, which can never win a maximum.
+ * the surviving source blocks 16 pixels at a time, skipping a block when none
+ * of its four pixels can gain from it (per-pixel cone bound against the best
+ * found so far).  Blocks are padded to 64 slots with zero normals and zero
+ * values, which can never win a maximum.
  *
  * Only the dilation D(w)(p) = max_q w_q (n_p . n_q) runs here: the erosion is
  * 1 / D(1 / v), since min_q v_q / d = 1 / max_q d / v_q over d > 0, and pairs
@@ -196,18 +192,32 @@ inline float hmax16(float16 a)
 #define QUERY_DECL(i) \
     const int s##i = t * SLOTS + lid + 16 * i; \
     const float px##i = nx[s##i], py##i = ny[s##i], pz##i = nz[s##i]; \
-    float16 a##i = (float16)(-INF_F), b##i = (float16)(-INF_F), c##i = (float16)(-INF_F);
+    float16 a##i = (float16)(-INF_F), b##i = (float16)(-INF_F), c##i = (float16)(-INF_F); \
+    float ba##i = -INF_F, bb##i = -INF_F, bc##i = -INF_F;
+
+/* Can source block k (cone ck, csk; channel maxima e) beat a pixel's best? */
+inline int gains(float px, float py, float pz, float4 ck, float2 csk,
+                 float e0, float e1, float e2, float b0, float b1, float b2)
+{
+    const float cc = cos_closest(px * ck.x + py * ck.y + pz * ck.z, 1.0f, 0.0f, csk.x, csk.y);
+    return may_beat(e0, cc, b0) || may_beat(e1, cc, b1) || may_beat(e2, cc, b2);
+}
+
+#define QUERY_GAINS(i) gains(px##i, py##i, pz##i, ck, csk, e0, e1, e2, ba##i, bb##i, bc##i)
 
 #define QUERY_STEP(i) { \
     const float16 d = (float16)(px##i) * NX + (float16)(py##i) * NY + (float16)(pz##i) * NZ; \
     DILATE16(a##i, W0, d); DILATE16(b##i, W1, d); DILATE16(c##i, W2, d); }
 
-#define QUERY_STORE(i) \
-    out[s##i] = hmax16(a##i); out[n + s##i] = hmax16(b##i); out[2 * n + s##i] = hmax16(c##i);
+#define QUERY_BEST(i) { ba##i = hmax16(a##i); bb##i = hmax16(b##i); bc##i = hmax16(c##i); }
 
-__kernel void dilate_blocks(const int n,
+#define QUERY_STORE(i) { out[s##i] = hmax16(a##i); out[n + s##i] = hmax16(b##i); out[2 * n + s##i] = hmax16(c##i); }
+
+__kernel void dilate_blocks(const int n, const int nblocks,
                             __global const float *nx, __global const float *ny,
                             __global const float *nz, __global const float *w,
+                            __global const float4 *cone, __global const float2 *cone_cs,
+                            __global const float *ext,
                             __global const int *offset, __global const int *candidates,
                             __global float *out)
 {
@@ -215,13 +225,25 @@ __kernel void dilate_blocks(const int n,
     const int lid = get_local_id(0);
     QUERY_DECL(0) QUERY_DECL(1) QUERY_DECL(2) QUERY_DECL(3)
     const int c_end = offset[t + 1];
+    int evaluated = 0;
     for (int c = offset[t]; c < c_end; ++c) {
-        const int base = candidates[c] * SLOTS;
+        const int k = candidates[c];
+        const float4 ck = cone[k];
+        const float2 csk = cone_cs[k];
+        const float e0 = ext[k], e1 = ext[nblocks + k], e2 = ext[2 * nblocks + k];
+        if (!(QUERY_GAINS(0) || QUERY_GAINS(1) || QUERY_GAINS(2) || QUERY_GAINS(3)))
+            continue;
+        const int base = k * SLOTS;
         for (int chunk = 0; chunk < SLOTS; chunk += 16) {
             const int q = (base + chunk) / 16;
             const float16 NX = vload16(q, nx), NY = vload16(q, ny), NZ = vload16(q, nz);
             const float16 W0 = vload16(q, w), W1 = vload16(q, w + n), W2 = vload16(q, w + 2 * n);
             QUERY_STEP(0) QUERY_STEP(1) QUERY_STEP(2) QUERY_STEP(3)
+        }
+        /* The horizontal maxima cost as much as a block: refresh the bests
+         * every fourth block; a stale best only prunes less. */
+        if ((++evaluated & 3) == 0) {
+            QUERY_BEST(0) QUERY_BEST(1) QUERY_BEST(2) QUERY_BEST(3)
         }
     }
     QUERY_STORE(0) QUERY_STORE(1) QUERY_STORE(2) QUERY_STORE(3)
