@@ -188,7 +188,7 @@ class Morphology:
         if op == "dilate":
             return self._dilate_blocks(values, geo)
         # erode(v) = 1 / D(1 / v): see dilate_blocks in kernels/morphology.cl.
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", over="ignore"):
             dilated = self._dilate_blocks(np.float32(1.0) / values, geo)
             return (np.float32(1.0) / dilated).astype(np.float32)
 

@@ -1,0 +1,248 @@
+"""The whole decomposition of one MatCap (paper §3 and §4), and its files.
+
+Stages, in order (each timed):
+
+``read``      the image in linear light and its sphere's disk (:mod:`clmatcap.images`);
+``separate``  low/high components by the hemispherical opening (§4.1,
+              :mod:`clmatcap.separate`), unless the file holds the artist's layers;
+``estimate``  per component α0, ν, µ from variance signatures (§3, :mod:`clmatcap.estimate`);
+``unwarp``    per component, divide by α0 and unwarp with µ into a dual
+              paraboloid map (§4.2, :mod:`clmatcap.paraboloid`);
+``inpaint``   fill the blind spot (§4.2, :mod:`clmatcap.inpaint`);
+``write``     ``NAME.low.exr``, ``NAME.high.exr`` and ``NAME.json``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyopencl as cl
+
+from . import __version__
+from .conventions import Disk, luminance
+from .device import device_name
+from .estimate import ComponentEstimate, estimate_component
+from .images import MatCap, read_matcap, write_exr, write_image
+from .inpaint import inpaint_blind_spot
+from .paraboloid import unwarp_to_paraboloid
+from .separate import METHODS, separate
+from .sidecar import SCHEMA_ID, write_json_atomic
+
+log = logging.getLogger(__name__)
+
+LAYOUT = "dual-paraboloid front-left back-right"
+CONVENTION = ("view space +x right, +y up, +z toward the viewer; texel (i, j) of a half of size S: "
+              "s = (i+.5)/S*2-1, t = 1-(j+.5)/S*2, front direction (2s, 2t, 1-s^2-t^2)/(1+s^2+t^2), "
+              "back direction (2s, 2t, -(1-s^2-t^2))/(1+s^2+t^2); values are white-balanced "
+              "(divided by base_color); render: base_color * map(warp(n, mu))")
+Box = tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Everything that shapes a decomposition's result (recorded in the sidecar)."""
+
+    opening: str = "blocks"
+    paraboloid_size: int | None = None
+    colorspace: str = "auto"
+    separate: bool = False
+    disk: tuple[float, float, float] | None = None
+    rois_low: tuple[Box, ...] = ()
+    rois_high: tuple[Box, ...] = ()
+    signal: str = "auto"
+
+    def __post_init__(self):
+        if self.opening not in METHODS:
+            raise ValueError(f"opening must be one of {METHODS}, got {self.opening!r}")
+        if self.paraboloid_size is not None and not 8 <= self.paraboloid_size <= 8192:
+            raise ValueError(f"paraboloid size must be within 8..8192, got {self.paraboloid_size}")
+
+    def as_dict(self) -> dict:
+        data = asdict(self)
+        data["disk"] = list(self.disk) if self.disk is not None else None
+        data["rois_low"] = [list(b) for b in self.rois_low]
+        data["rois_high"] = [list(b) for b in self.rois_high]
+        return data
+
+
+@dataclass
+class Component:
+    """One of the two components, from MatCap space to its dual paraboloid map."""
+
+    name: str
+    origin: str                      # "opening" or "layer"
+    image: np.ndarray                # (H, W, 3) MatCap space, linear
+    estimate: ComponentEstimate
+    balanced: np.ndarray             # image / α0
+    pmap: np.ndarray                 # (S, 2S, 3) white-balanced dual paraboloid map
+    known: np.ndarray                # (S, 2S) texels seen by the MatCap (False: blind spot)
+
+
+@dataclass
+class Decomposition:
+    matcap: MatCap
+    settings: Settings
+    size: int
+    low: Component
+    high: Component
+    device: str
+    timings_s: dict = field(default_factory=dict)
+
+    @property
+    def components(self) -> tuple[Component, Component]:
+        return self.low, self.high
+
+    def sidecar(self, stem: str) -> dict:
+        """The JSON sidecar (schema ``clmatcap.decomposition/1``) for files named ``stem.*``."""
+        source = dict(self.matcap.source)
+        source.setdefault("colorspace", self.matcap.colorspace)
+        source["layers"] = self.low.origin == "layer"
+        disk = self.matcap.disk
+        return {
+            "schema": SCHEMA_ID,
+            "source": source,
+            "disk": {"cx": disk.cx, "cy": disk.cy, "r": disk.r,
+                     "origin": source.get("disk_origin", "given" if self.settings.disk else "inscribed")},
+            "paraboloid": {"size": self.size, "width": 2 * self.size, "height": self.size,
+                           "layout": LAYOUT, "convention": CONVENTION},
+            "components": {c.name: self._component_json(c, stem) for c in self.components},
+            "tool": {"name": "clmatcap", "version": __version__},
+            "device": self.device,
+            "settings": self.settings.as_dict(),
+            "timings_s": {k: round(float(v), 6) for k, v in self.timings_s.items()},
+            "warnings": list(self.matcap.warnings),
+        }
+
+    @staticmethod
+    def _component_json(c: Component, stem: str) -> dict:
+        data = c.estimate.to_json()
+        data.update({"file": f"{stem}.{c.name}.exr", "origin": c.origin,
+                     "blind_spot_fraction": round(float(1.0 - c.known.mean()), 6)})
+        return data
+
+
+def _white_balance(image: np.ndarray, base_color) -> np.ndarray:
+    """R* = R / α0 per channel (§4.2); a channel with α0 = 0 holds nothing and stays 0."""
+    alpha0 = np.asarray(base_color, dtype=np.float32)
+    safe = np.where(alpha0 > 0, alpha0, 1.0).astype(np.float32)
+    return np.where(alpha0 > 0, image / safe, 0.0).astype(np.float32)
+
+
+def matcap_from_array(rgb: np.ndarray, *, disk: Disk | None = None,
+                      layers: tuple[np.ndarray, np.ndarray] | None = None, name: str = "array") -> MatCap:
+    """Wrap an in-memory linear MatCap (H, W, 3) for :func:`decompose` (tests, benchmarks)."""
+    rgb = np.ascontiguousarray(rgb, dtype=np.float32)
+    h, w = rgb.shape[:2]
+    disk = disk or Disk.inscribed(w, h)
+    digest = hashlib.sha256(rgb.tobytes()).hexdigest()
+    source = {"path": name, "sha256": digest, "width": w, "height": h, "colorspace": "linear",
+              "format": "array", "disk_origin": "given" if disk else "inscribed"}
+    return MatCap(path=Path(name), rgb=rgb, layers=layers, alpha=None, disk=disk,
+                  colorspace="linear", source=source)
+
+
+def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings()) -> Decomposition:
+    """Decompose one MatCap into two white-balanced dual paraboloid maps.
+
+    Parameters
+    ----------
+    ctx : pyopencl.Context
+        Device for the kernels.
+    matcap : MatCap or path
+        A MatCap already read, or a file to read (with ``settings.colorspace``,
+        ``settings.disk`` and ``settings.separate``).
+    settings : Settings, keyword-only
+
+    Returns
+    -------
+    Decomposition
+    """
+    t0 = time.perf_counter()
+    timings = {}
+    if not isinstance(matcap, MatCap):
+        matcap = read_matcap(matcap, colorspace=settings.colorspace, disk=settings.disk,
+                             separate=settings.separate)
+    timings["read"] = time.perf_counter() - t0
+    disk = matcap.disk
+    rgb, layers = matcap.nonnegative()
+    t = time.perf_counter()
+    if layers is not None and not settings.separate:
+        images, origin = layers, "layer"
+    else:
+        split = separate(ctx, rgb, disk, method=settings.opening)
+        images, origin = (split.low, split.high), "opening"
+    timings["separate"] = time.perf_counter() - t
+
+    size = settings.paraboloid_size or disk.diameter
+    rois = {"low": settings.rois_low, "high": settings.rois_high}
+    estimates, balanced, maps = {}, {}, {}
+    t = time.perf_counter()
+    for name, image in zip(("low", "high"), images):
+        estimates[name] = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]] or None,
+                                             signal=settings.signal)
+    timings["estimate"] = time.perf_counter() - t
+    t = time.perf_counter()
+    for name, image in zip(("low", "high"), images):
+        balanced[name] = _white_balance(image, estimates[name].base_color)
+        maps[name] = unwarp_to_paraboloid(ctx, balanced[name], disk, mu=estimates[name].mu, size=size)
+    timings["unwarp"] = time.perf_counter() - t
+    t = time.perf_counter()
+    filled = {name: inpaint_blind_spot(pmap, known, size=size) for name, (pmap, known) in maps.items()}
+    timings["inpaint"] = time.perf_counter() - t
+
+    components = [Component(name=name, origin=origin, image=image, estimate=estimates[name],
+                            balanced=balanced[name], pmap=filled[name], known=maps[name][1])
+                  for name, image in zip(("low", "high"), images)]
+    timings["total"] = time.perf_counter() - t0
+    return Decomposition(matcap=matcap, settings=settings, size=size, low=components[0], high=components[1],
+                         device=device_name(ctx), timings_s=timings)
+
+
+def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_layers: bool = False) -> dict:
+    """Write ``stem.low.exr``, ``stem.high.exr`` and, last, ``stem.json`` into ``outdir``.
+
+    Each file is written under a temporary name and renamed, and the sidecar
+    comes last, so a sidecar present means its pair is complete.  Returns the
+    sidecar (with ``timings_s`` including ``write`` and the final ``total``).
+    """
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    sha = dec.matcap.source.get("sha256", "")
+    for c in dec.components:
+        est = c.estimate
+        attributes = {
+            "clmatcap:schema": SCHEMA_ID, "clmatcap:layout": LAYOUT, "clmatcap:size": dec.size,
+            "clmatcap:component": c.name, "clmatcap:origin": c.origin,
+            "clmatcap:base_color": [float(x) for x in est.base_color],
+            "clmatcap:nu": float(est.nu), "clmatcap:mu": float(est.mu),
+            "clmatcap:epsilon": float(est.epsilon), "clmatcap:signal": est.signal,
+            "clmatcap:source_sha256": sha, "clmatcap:version": __version__,
+        }
+        write_exr(outdir / f"{stem}.{c.name}.exr", c.pmap, attributes=attributes)
+        if keep_layers:
+            write_exr(outdir / f"{stem}.{c.name}.matcap.exr", c.image,
+                      attributes={"clmatcap:component": c.name, "clmatcap:space": "matcap"})
+            write_exr(outdir / f"{stem}.{c.name}.balanced.exr", c.balanced,
+                      attributes={"clmatcap:component": c.name, "clmatcap:space": "matcap white-balanced"})
+    dec.timings_s["write"] = time.perf_counter() - t
+    dec.timings_s["total"] = dec.timings_s.get("total", 0.0) + dec.timings_s["write"]
+    sidecar = dec.sidecar(stem)
+    write_json_atomic(outdir / f"{stem}.json", sidecar)
+    log.info("%s: wrote %s.{low,high}.exr and %s.json in %s (%.2f s)",
+             dec.matcap.path, stem, stem, outdir, dec.timings_s["total"])
+    return sidecar
+
+
+def preview(image: np.ndarray, path: str | Path, *, exposure: float = 1.0) -> None:
+    """An sRGB PNG of a linear image, for looking at components and maps."""
+    write_image(path, np.clip(image * exposure, 0.0, 1.0))
+
+
+__all__ = ["Settings", "Component", "Decomposition", "decompose", "write_outputs", "matcap_from_array",
+           "preview", "luminance"]

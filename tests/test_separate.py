@@ -1,0 +1,148 @@
+"""Low-/high-frequency separation: kernels against numpy, fast path against the reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from clmatcap.conventions import Disk, disk_normals
+from clmatcap.separate import disk_geometry, separate
+
+
+def numpy_opening(rgb: np.ndarray, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's definition, literally, in float64: (eroded, opened) on the disk pixels.
+
+    Normals are rounded to float32 first, as the device holds them, so that
+    what is compared is the kernels' arithmetic.
+    """
+    n, mask = disk_normals(disk)
+    normals = n[mask].astype(np.float32).astype(np.float64)
+    values = np.maximum(rgb[mask].astype(np.float64), 0.0)
+    d = normals @ normals.T
+    valid = d > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        eroded = np.stack([np.where(valid, values[:, c][None, :] / d, np.inf).min(axis=1)
+                           for c in range(3)], axis=1)
+    opened = np.stack([np.where(valid, eroded[:, c][None, :] * d, -np.inf).max(axis=1)
+                       for c in range(3)], axis=1)
+    return eroded, opened
+
+
+def opening_cases(size: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """The classes the exactness requirement names, on a size × size MatCap."""
+    rng = np.random.default_rng(seed)
+    disk = Disk.inscribed(size, size)
+    n, _ = disk_normals(disk)
+    diffuse = np.clip(n @ np.array([0.4, 0.5, 0.77]), 0, None)[..., None] * np.array([0.9, 0.6, 0.3])
+    spec = np.clip(n @ np.array([-0.3, 0.4, 0.87]), 0, None)[..., None] ** 60
+    half_black = diffuse.copy()
+    half_black[:, : size // 2] = 0.0
+    saturated = np.minimum(diffuse * 3.0 + spec, 1.0)
+    spot = np.zeros((size, size, 3))
+    spot[size // 3, size // 2] = 1.0
+    cases = {
+        "constant": np.full((size, size, 3), 0.5),
+        "black": np.zeros((size, size, 3)),
+        "single_bright_pixel": spot,
+        "pure_diffuse": diffuse,
+        "glossy": diffuse + spec,
+        "half_black": half_black,
+        "saturated": saturated,
+        "noise": rng.random((size, size, 3)),
+        "hdr": (diffuse + 40.0 * spec),
+    }
+    return {k: v.astype(np.float32) for k, v in cases.items()}
+
+
+@pytest.mark.parametrize("method", ["reference", "blocks"])
+@pytest.mark.parametrize("size", [24, 61])
+def test_kernels_match_numpy_definition(ctx, method, size):
+    disk = Disk.inscribed(size, size)
+    _, mask = disk_normals(disk)
+    for name, rgb in opening_cases(size).items():
+        eroded, opened = numpy_opening(rgb, disk)
+        result = separate(ctx, rgb, disk, method=method)
+        scale = max(1.0, float(rgb.max()))
+        # float32 dot products of nearly orthogonal normals lose a few digits
+        np.testing.assert_allclose(result.eroded[mask], eroded, rtol=2e-5, atol=1e-6 * scale, err_msg=name)
+        expected_low = np.minimum(opened, np.maximum(rgb[mask], 0))
+        np.testing.assert_allclose(result.low[mask], expected_low, rtol=2e-5, atol=1e-6 * scale, err_msg=name)
+
+
+@pytest.mark.parametrize("size", [64, 100])
+def test_blocks_equal_reference(ctx, size):
+    """The default fast path gives the reference's result (≤ 1e-5 on [0, 1] values)."""
+    disk = Disk.inscribed(size, size)
+    for name, rgb in opening_cases(size, seed=size).items():
+        fast = separate(ctx, rgb, disk, method="blocks")
+        ref = separate(ctx, rgb, disk, method="reference")
+        scale = max(1.0, float(rgb.max()))
+        assert np.abs(fast.low - ref.low).max() <= 1e-5 * scale, name
+        assert np.abs(fast.eroded - ref.eroded).max() <= 1e-5 * scale, name
+
+
+def test_off_centre_disk_in_non_square_image(ctx):
+    disk = Disk(cx=40.5, cy=27.0, r=22.0, width=90, height=60)
+    rng = np.random.default_rng(3)
+    rgb = rng.random((60, 90, 3)).astype(np.float32)
+    fast = separate(ctx, rgb, disk)
+    ref = separate(ctx, rgb, disk, method="reference")
+    _, mask = disk_normals(disk)
+    assert np.abs(fast.low - ref.low).max() <= 1e-5
+    # Outside the disk nothing is computed: both components are zero there.
+    assert not fast.low[~mask].any() and not fast.high[~mask].any()
+    eroded, opened = numpy_opening(rgb, disk)
+    np.testing.assert_allclose(fast.low[mask], np.minimum(opened, rgb[mask]), atol=1e-6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), size=st.integers(12, 48),
+       gamma=st.floats(0.2, 6.0), zeros=st.floats(0.0, 0.5))
+def test_opening_properties(ctx, seed, size, gamma, zeros):
+    """erode ≤ input, opening ≤ input, both components ≥ 0, low + high = input."""
+    rng = np.random.default_rng(seed)
+    rgb = (rng.random((size, size, 3)) ** gamma).astype(np.float32)
+    rgb[rng.random((size, size)) < zeros] = 0.0
+    disk = Disk.inscribed(size, size)
+    _, mask = disk_normals(disk)
+    result = separate(ctx, rgb, disk)
+    assert (result.eroded[mask] <= rgb[mask] * (1 + 1e-6)).all()
+    assert (result.low >= 0).all() and (result.high >= 0).all()
+    assert (result.low[mask] <= rgb[mask]).all()
+    np.testing.assert_allclose(result.low[mask] + result.high[mask], rgb[mask], rtol=1e-6, atol=1e-7)
+    # The opening is idempotent: opening the low component gives it back.
+    again = separate(ctx, result.low, disk)
+    np.testing.assert_allclose(again.low[mask], result.low[mask], rtol=1e-5, atol=1e-6)
+
+
+def test_negative_values_are_clamped(ctx):
+    disk = Disk.inscribed(32, 32)
+    rgb = np.full((32, 32, 3), 0.25, dtype=np.float32)
+    rgb[10, 10] = -0.0007
+    result = separate(ctx, rgb, disk)
+    assert (result.low >= 0).all() and (result.high >= 0).all()
+    # the clamped pixel is 0, so its whole hemisphere erodes toward it
+    assert result.eroded[10, 10].max() == 0.0
+
+
+def test_shape_mismatch_is_an_error(ctx):
+    with pytest.raises(ValueError, match="expected an image of shape"):
+        separate(ctx, np.zeros((10, 12, 3), np.float32), Disk.inscribed(12, 12))
+
+
+def test_geometry_layout_is_a_permutation_of_the_disk():
+    disk = Disk(cx=50.0, cy=40.0, r=33.3, width=101, height=83)
+    geo = disk_geometry(disk)
+    _, mask = disk_normals(disk)
+    assert geo.m == mask.sum()
+    assert len(set(zip(geo.rows.tolist(), geo.cols.tolist()))) == geo.m
+    assert geo.count.max() <= 64 and geo.count.sum() == geo.m
+    # every pixel's normal lies inside its block's cone
+    block_of = np.repeat(np.arange(geo.nblocks), geo.count)
+    cos = np.einsum("im,mi->m", geo.normals, geo.cone[block_of, :3])
+    assert (cos >= np.cos(geo.cone[block_of, 3]) - 1e-6).all()
+    # and every block cone inside its super-block's cone
+    super_of = np.repeat(np.arange(geo.nsupers), np.diff(geo.sstart))
+    gap = np.arccos(np.clip(np.einsum("ki,ki->k", geo.cone[:, :3], geo.scone[super_of, :3]), -1, 1))
+    assert (gap + geo.cone[:, 3] <= geo.scone[super_of, 3] + 1e-5).all()
