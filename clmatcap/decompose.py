@@ -24,7 +24,7 @@ import numpy as np
 import pyopencl as cl
 
 from . import __version__
-from .conventions import Disk, luminance
+from .conventions import Disk
 from .device import device_name
 from .estimate import ComponentEstimate, estimate_component
 from .images import MatCap, read_matcap, write_exr, write_image
@@ -103,11 +103,11 @@ class Decomposition:
         source.setdefault("colorspace", self.matcap.colorspace)
         source["layers"] = self.low.origin == "layer"
         disk = self.matcap.disk
-        return {
+        method = (source.get("disk") or {}).get("method", "inscribed")
+        origin = {"background": "detected", "outline": "detected"}.get(method, method)
             "schema": SCHEMA_ID,
             "source": source,
-            "disk": {"cx": disk.cx, "cy": disk.cy, "r": disk.r,
-                     "origin": source.get("disk_origin", "given" if self.settings.disk else "inscribed")},
+            "disk": {"cx": disk.cx, "cy": disk.cy, "r": disk.r, "origin": origin},
             "paraboloid": {"size": self.size, "width": 2 * self.size, "height": self.size,
                            "layout": LAYOUT, "convention": CONVENTION},
             "components": {c.name: self._component_json(c, stem) for c in self.components},
@@ -138,10 +138,10 @@ def matcap_from_array(rgb: np.ndarray, *, disk: Disk | None = None,
     """Wrap an in-memory linear MatCap (H, W, 3) for :func:`decompose` (tests, benchmarks)."""
     rgb = np.ascontiguousarray(rgb, dtype=np.float32)
     h, w = rgb.shape[:2]
-    disk = disk or Disk.inscribed(w, h)
+    disk = disk if disk is not None else Disk.inscribed(w, h)
     digest = hashlib.sha256(rgb.tobytes()).hexdigest()
     source = {"path": name, "sha256": digest, "width": w, "height": h, "colorspace": "linear",
-              "format": "array", "disk_origin": "given" if disk else "inscribed"}
+              "format": "array", "disk": {**disk.as_dict(), "method": "given"}}
     return MatCap(path=Path(name), rgb=rgb, layers=layers, alpha=None, disk=disk,
                   colorspace="linear", source=source)
 
@@ -245,4 +245,4 @@ def preview(image: np.ndarray, path: str | Path, *, exposure: float = 1.0) -> No
 
 
 __all__ = ["Settings", "Component", "Decomposition", "decompose", "write_outputs", "matcap_from_array",
-           "preview", "luminance"]
+           "preview"]

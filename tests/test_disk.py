@@ -1,0 +1,244 @@
+"""Sphere disk detection (clmatcap.disk): synthetic spheres with known disks, and the real sample set."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clmatcap.conventions import Disk
+from clmatcap.disk import detect_disk, fit_circle
+from clmatcap.images import read_matcap
+
+
+def coverage(w: int, h: int, cx: float, cy: float, r: float, ss: int = 4) -> np.ndarray:
+    """Fraction of each pixel inside the circle (ss x ss supersampling): an anti-aliased disk."""
+    o = (np.arange(ss) + 0.5) / ss
+    x = (np.arange(w)[:, None] + o[None, :]).ravel()
+    y = (np.arange(h)[:, None] + o[None, :]).ravel()
+    inside = (x[None, :] - cx) ** 2 + (y[:, None] - cy) ** 2 < r * r
+    return inside.reshape(h, ss, w, ss).mean(axis=(1, 3))
+
+
+def shaded_sphere(w, h, cx, cy, r, *, colour=(0.8, 0.5, 0.3), background=(0.0, 0.0, 0.0), noise=0.0, seed=0):
+    """Linear RGB of a Lambert-shaded sphere (light from the upper left, some ambient) over a flat background."""
+    i = np.arange(w) + 0.5
+    j = np.arange(h) + 0.5
+    u = (i[None, :] - cx) / r
+    v = (cy - j[:, None]) / r
+    z = np.sqrt(np.clip(1.0 - u * u - v * v, 0.0, None))
+    light = np.array([-0.4, 0.5, 0.77])
+    light /= np.linalg.norm(light)
+    shade = 0.25 + 0.75 * np.clip(u * light[0] + v * light[1] + z * light[2], 0.0, None)
+    sphere = shade[..., None] * np.asarray(colour)[None, None, :]
+    cov = coverage(w, h, cx, cy, r)[..., None]
+    img = cov * sphere + (1.0 - cov) * np.asarray(background)[None, None, :]
+    if noise:
+        img = img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+    return img.astype(np.float32)
+
+
+def assert_disk(found: Disk, cx, cy, r, tol):
+    assert abs(found.cx - cx) <= tol and abs(found.cy - cy) <= tol and abs(found.r - r) <= tol, (
+        f"found ({found.cx:.3f}, {found.cy:.3f}, {found.r:.3f}), expected ({cx}, {cy}, {r}) within {tol}"
+    )
+
+
+# ----------------------------------------------------------------------------- circle fit
+
+
+def test_fit_circle_recovers_a_circle_through_noise_and_outliers():
+    rng = np.random.default_rng(3)
+    t = rng.uniform(0.2, 2 * np.pi - 0.2, 600)  # not quite a full circle
+    x = 40.3 + 25.7 * np.cos(t) + rng.normal(0, 0.2, t.size)
+    y = -12.1 + 25.7 * np.sin(t) + rng.normal(0, 0.2, t.size)
+    xo = rng.uniform(0, 80, 250)  # 30 % gross outliers
+    yo = rng.uniform(-50, 30, 250)
+    cx, cy, r, inliers = fit_circle(np.r_[x, xo], np.r_[y, yo], tolerance=1.0)
+    assert abs(cx - 40.3) < 0.1 and abs(cy + 12.1) < 0.1 and abs(r - 25.7) < 0.1
+    assert inliers[:600].mean() > 0.95 and inliers[600:].mean() < 0.2
+
+
+def test_fit_circle_respects_the_radius_range_and_needs_points():
+    t = np.linspace(0, 2 * np.pi, 100, endpoint=False)
+    small = (5 + 3 * np.cos(t), 5 + 3 * np.sin(t))
+    assert fit_circle(*small, min_radius=10.0) is None
+    assert fit_circle(np.arange(5.0), np.arange(5.0)) is None
+
+
+# ----------------------------------------------------------------------------- synthetic spheres
+
+
+@pytest.mark.parametrize(
+    "background",
+    [(0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.5, 0.5, 0.5), (0.02, 0.05, 0.3), (0.9, 0.1, 0.1)],
+    ids=["black", "white", "grey", "dark-blue", "red"],
+)
+def test_margin_around_a_centred_sphere_is_found_on_any_background(background):
+    img = shaded_sphere(128, 128, 64.0, 64.0, 50.0, background=background)
+    found = detect_disk(img)
+    assert found.method == "background", found.reason
+    assert_disk(found.disk, 64.0, 64.0, 50.0, 0.3)
+
+
+def test_off_centre_sphere():
+    img = shaded_sphere(160, 160, 70.5, 88.0, 55.0, background=(0.3, 0.3, 0.35))
+    found = detect_disk(img)
+    assert found.method == "background", found.reason
+    assert_disk(found.disk, 70.5, 88.0, 55.0, 0.3)
+
+
+def test_non_square_image_with_margin():
+    img = shaded_sphere(192, 128, 100.0, 62.0, 48.0, background=(0.1, 0.1, 0.1))
+    found = detect_disk(img)
+    assert (found.disk.width, found.disk.height) == (192, 128)
+    assert_disk(found.disk, 100.0, 62.0, 48.0, 0.3)
+
+
+def test_non_square_image_with_the_sphere_touching_top_and_bottom():
+    img = shaded_sphere(200, 128, 70.0, 64.0, 64.0, background=(0.6, 0.6, 0.6))
+    found = detect_disk(img)
+    assert_disk(found.disk, 70.0, 64.0, 64.0, 0.3)
+
+
+def test_noise_and_a_large_image_use_the_coarse_search():
+    # 600 px: the search runs at 1/2 resolution and is polished at full resolution.
+    img = shaded_sphere(600, 600, 290.0, 305.0, 260.0, background=(0.7, 0.7, 0.7), noise=0.004)
+    found = detect_disk(img)
+    assert_disk(found.disk, 290.0, 305.0, 260.0, 0.3)
+
+
+@pytest.mark.parametrize("background", [(0.0, 0.0, 0.0), (0.9, 0.9, 0.9)], ids=["black", "white"])
+def test_sphere_touching_the_frame_gives_the_inscribed_disk(background):
+    img = shaded_sphere(128, 128, 64.0, 64.0, 64.0, background=background)
+    found = detect_disk(img)
+    assert found.method == "inscribed", found.reason
+    assert found.disk == Disk.inscribed(128, 128)
+
+
+def test_a_sphere_one_pixel_inside_the_frame_snaps_to_the_inscribed_disk():
+    img = shaded_sphere(128, 128, 64.0, 64.0, 63.0, background=(0.0, 0.0, 0.0))
+    assert detect_disk(img).disk == Disk.inscribed(128, 128)
+
+
+def test_flat_image_gives_the_inscribed_disk():
+    img = np.full((64, 96, 3), 0.4, dtype=np.float32)
+    found = detect_disk(img)
+    assert found.method == "inscribed"
+    assert found.disk == Disk.inscribed(96, 64)
+
+
+def test_highlights_on_a_background_of_the_spheres_colour_give_the_inscribed_disk():
+    # Like an additive "light cap": black sphere on black, a few soft dots.
+    img = np.zeros((128, 128, 3), dtype=np.float32)
+    yy, xx = np.mgrid[0:128, 0:128] + 0.5
+    for x0, y0 in [(40, 35), (90, 45), (35, 90), (85, 95)]:
+        img += np.exp(-((xx - x0) ** 2 + (yy - y0) ** 2) / (2 * 6.0**2))[..., None]
+    found = detect_disk(img)
+    assert found.method == "inscribed", found.reason
+    assert found.disk == Disk.inscribed(128, 128)
+
+
+def test_painted_background_in_the_corners_gives_the_inscribed_disk():
+    rng = np.random.default_rng(1)
+    texture = rng.uniform(0.0, 1.0, (128, 128, 3)).astype(np.float32)
+    cov = coverage(128, 128, 64.0, 64.0, 64.0)[..., None]
+    img = cov * shaded_sphere(128, 128, 64.0, 64.0, 64.0) + (1 - cov) * texture
+    found = detect_disk(img)
+    assert found.disk == Disk.inscribed(128, 128)
+
+
+def test_alpha_marks_the_disk():
+    img = shaded_sphere(128, 128, 60.0, 66.0, 45.0, background=(0.6, 0.6, 0.6))
+    alpha = coverage(128, 128, 60.0, 66.0, 45.0).astype(np.float32)
+    # The colours alone would say the same; make them disagree so that alpha must win.
+    img[:] = 0.5
+    found = detect_disk(img, alpha=alpha)
+    assert found.method == "alpha", found.reason
+    assert_disk(found.disk, 60.0, 66.0, 45.0, 0.1)
+
+
+def test_alpha_that_outlines_no_disk_falls_back_to_the_colours_with_a_warning():
+    img = shaded_sphere(128, 128, 64.0, 64.0, 44.0, background=(0.0, 0.0, 0.0))
+    alpha = np.ones((128, 128), dtype=np.float32)
+    alpha[:, :20] = 0.0  # a straight edge, not a circle
+    found = detect_disk(img, alpha=alpha)
+    assert found.warning and "alpha" in found.warning
+    assert_disk(found.disk, 64.0, 64.0, 44.0, 0.3)
+
+
+def test_thin_flat_outline_ring_is_margin():
+    # Sphere touching the frame, with a 3.5 px black outline inside its edge, grey corners.
+    cov_out = coverage(256, 256, 128.0, 128.0, 128.0)[..., None]
+    cov_in = coverage(256, 256, 128.0, 128.0, 124.5)[..., None]
+    sphere = shaded_sphere(256, 256, 128.0, 128.0, 124.5, colour=(0.9, 0.9, 0.9))
+    img = cov_in * sphere + (1 - cov_out) * 0.05
+    found = detect_disk(img.astype(np.float32))
+    assert found.method == "outline", found.reason
+    assert_disk(found.disk, 128.0, 128.0, 124.5, 0.3)
+
+
+def test_wide_dark_ring_and_gradual_rim_are_not_outlines():
+    # A 20 % wide black band: part of the sphere, not an outline.
+    cov_out = coverage(128, 128, 64.0, 64.0, 64.0)[..., None]
+    cov_in = coverage(128, 128, 64.0, 64.0, 51.0)[..., None]
+    img = cov_in * shaded_sphere(128, 128, 64.0, 64.0, 51.0) + (1 - cov_out) * 0.6
+    assert detect_disk(img.astype(np.float32)).disk == Disk.inscribed(128, 128)
+    # A rim light: bright at the silhouette, fading inwards.
+    u = (np.arange(128) + 0.5 - 64.0) / 64.0
+    rho = np.sqrt(u[None, :] ** 2 + u[:, None] ** 2)
+    rim = np.clip((rho - 0.85) / 0.15, 0, 1) ** 2
+    cov = coverage(128, 128, 64.0, 64.0, 64.0)
+    img = (cov * (0.1 + 0.9 * rim))[..., None].repeat(3, axis=2)
+    assert detect_disk(img.astype(np.float32)).disk == Disk.inscribed(128, 128)
+
+
+def test_tiny_image_gives_the_inscribed_disk():
+    assert detect_disk(np.zeros((10, 12, 3), np.float32)).disk == Disk.inscribed(12, 10)
+
+
+# ----------------------------------------------------------------------------- real sample set
+
+# Disks measured by eye on the files (edge pixels along the axes), in pixels.
+MARGIN_FILES = {
+    # light-grey margin of 16 px all round
+    "wf_mcap_shaded_gloss_with_rim.png": (256.0, 256.0, 240.0),
+    # grey ring edge at x = 27 and 496, y = 24 and 491
+    "wf_mcap_shaded_stepped_shadow.png": (261.5, 257.5, 234.0),
+    # black 5.7 px outline between the grey corners and the sphere (edge pixel 25 % covered, linear)
+    "blender53_toon_dark.exr": (256.0, 256.0, 250.3),
+    # black margin; the outline is not quite one circle (x 58-966, top at y = 22)
+    "wf_lcap_shaded_skin_tan_v2_typeA.png": (512.0, 484.0, 458.0),
+}
+
+
+@pytest.mark.realset
+@pytest.mark.parametrize("name,expected", sorted(MARGIN_FILES.items()))
+def test_real_matcaps_with_a_margin(real_matcaps, name, expected):
+    m = read_matcap(real_matcaps / name)
+    cx, cy, r = expected
+    tol = 3.0 if name.startswith("wf_lcap") else 1.0
+    assert_disk(m.disk, cx, cy, r, tol)
+    assert m.disk.r < min(m.width, m.height) / 2 - 4
+
+
+@pytest.mark.realset
+def test_real_matcaps_touching_the_frame_give_the_inscribed_disk(real_matcaps):
+    files = sorted(p for p in real_matcaps.iterdir() if p.suffix in {".png", ".jpg", ".exr", ".hdr"})
+    assert len(files) >= 40
+    off = []
+    for p in files:
+        if p.name in MARGIN_FILES:
+            continue
+        m = read_matcap(p)
+        ins = Disk.inscribed(m.width, m.height)
+        dev = max(abs(m.disk.cx - ins.cx), abs(m.disk.cy - ins.cy), abs(m.disk.r - ins.r))
+        if dev > 1.5:
+            off.append(f"{p.name}: {m.disk} ({m.source['disk']['reason']})")
+    assert not off, off
+
+
+@pytest.mark.realset
+def test_flat_real_matcap_gives_the_inscribed_disk(real_matcaps):
+    m = read_matcap(real_matcaps / "wf_mcap_shaded_skin_tan_v2_face_tone.png")
+    assert m.disk == Disk.inscribed(128, 128)
+    assert np.all(m.rgb == m.rgb[0, 0])  # one flat colour: a degenerate MatCap, but a valid one
