@@ -26,7 +26,7 @@ import pyopencl as cl
 from . import __version__
 from .conventions import Disk
 from .device import device_name
-from .estimate import ComponentEstimate, estimate_component
+from .estimate import ComponentEstimate, estimate_component, saturation_mask
 from .images import MatCap, read_matcap, write_exr, write_image
 from .inpaint import inpaint_blind_spot
 from .paraboloid import unwarp_to_paraboloid
@@ -182,9 +182,12 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
     rois = {"low": settings.rois_low, "high": settings.rois_high}
     estimates, balanced, maps = {}, {}, {}
     t = time.perf_counter()
+    # Clamped LDR highlights show in the input, not in the high component: the
+    # automatic ROIs must stay off them in both components.
+    saturated = saturation_mask(rgb, disk)
     for name, image in zip(("low", "high"), images):
         estimates[name] = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]] or None,
-                                             signal=settings.signal)
+                                             signal=settings.signal, saturated=saturated)
     timings["estimate"] = time.perf_counter() - t
     t = time.perf_counter()
     for name, image in zip(("low", "high"), images):

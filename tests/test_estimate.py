@@ -1,0 +1,397 @@
+"""Filter-parameter estimation (paper §3): signature kernel vs numpy, Fig. 4 analysis, Fig. 5 accuracy, ROIs."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import numpy as np
+import pytest
+
+from clmatcap.conventions import Disk, disk_mask, luminance, mu_of_nu, normal_to_pixel, unwarp
+from clmatcap.estimate import (
+    DERIV_BALANCE_MIN,
+    NU_FALLBACK,
+    SATURATION_LEVEL,
+    SIGNALS,
+    ComponentEstimate,
+    _corrected,
+    analyse_signature,
+    analysis_ceiling,
+    analysis_floor,
+    base_color,
+    compute_signatures,
+    estimate_component,
+    find_roi_candidates,
+    noise_level,
+    signatures_reference,
+    window_ladder,
+)
+from clmatcap.synth import Primitive, demo_components, primitive_matcap
+
+
+def _rel_err(nu: float, truth: float) -> float:
+    return abs(nu / truth - 1.0)
+
+
+# --- window ladder and Eq. 6 -------------------------------------------------
+
+def test_window_ladder_is_geometric_up_to_half_pi():
+    eps = window_ladder()
+    assert eps[-1] == pytest.approx(math.pi / 2)
+    ratios = eps[1:] / eps[:-1]
+    np.testing.assert_allclose(ratios, ratios[0], rtol=1e-12)
+    assert ratios[0] > 1.0
+    with pytest.raises(ValueError):
+        window_ladder(1)
+    with pytest.raises(ValueError):
+        window_ladder(8, smallest=2.0)
+
+
+def test_eq6_undoes_the_product_of_gaussians():
+    # a Gaussian of variance s2 windowed by one of variance w2 has variance s2 w2 / (s2 + w2)
+    s2 = np.array([0.001, 0.01, 0.1, 0.3])
+    w2 = np.array([0.3, 0.05, 0.2, 0.274])
+    windowed = s2 * w2 / (s2 + w2)
+    np.testing.assert_allclose(_corrected(windowed, w2), s2, rtol=1e-12)
+    # no variance when the windowed signal is as wide as the window or wider
+    assert np.isnan(_corrected(np.array([0.3]), np.array([0.3])))[0]
+    assert np.isnan(_corrected(np.array([-0.1]), np.array([0.3])))[0]
+
+
+# --- kernel vs numpy reference ----------------------------------------------
+
+def _test_image(size=64):
+    img, disk, _ = primitive_matcap(size, [Primitive("blob", 0.6, 0.4, 0.02),
+                                           Primitive("edge", -0.5, 2.0, 0.01, rising=False)],
+                                    background=0.05)
+    rng = np.random.default_rng(3)
+    img = img + (rng.random(img.shape) * 0.01).astype(np.float32)
+    return luminance(img).astype(np.float32), disk
+
+
+def test_signature_kernel_matches_numpy_reference(ctx):
+    lum, disk = _test_image(64)
+    # centre, pole, near the rim, on the features, and one pixel outside the disk
+    pixels = np.array([[32, 32], [31, 31], [40, 20], [3, 30], [60, 33], [20, 50], [45, 25],
+                       [12, 12], [50, 47], [0, 0]])
+    dev = compute_signatures(ctx, lum, disk, pixels)
+    ref = signatures_reference(lum, disk, pixels)
+    var_w = (dev.epsilons / 3.0) ** 2
+    for name in ("value", "derivative", "value_windowed", "derivative_windowed", "balance"):
+        a, b = getattr(dev, name), getattr(ref, name)
+        assert a.shape == b.shape == (len(pixels), dev.epsilons.size)
+        mismatch = np.isfinite(a) != np.isfinite(b)
+        if mismatch.any():
+            # only where the reference sits on a validity threshold
+            borderline = (np.abs(ref.balance - DERIV_BALANCE_MIN) < 1e-3) \
+                | (np.abs(ref.value_windowed / var_w - 1.0) < 1e-3) \
+                | (np.abs(ref.derivative_windowed / var_w - 1.0) < 1e-3)
+            assert np.all(borderline[mismatch]), name
+        both = np.isfinite(a) & np.isfinite(b)
+        assert both.sum() > 50, name
+        if name == "balance":
+            assert np.max(np.abs(a[both] - b[both])) <= 2e-4
+        elif name.endswith("windowed"):
+            # Var[R_eps] as a fraction of the window's variance
+            assert np.max(np.abs(a - b)[both] / np.broadcast_to(var_w, a.shape)[both]) <= 2e-5, name
+        else:
+            # Eq. 6 amplifies errors where Var[R_eps] nears Var[W]; compare where it is well conditioned
+            win = ref.value_windowed if name == "value" else ref.derivative_windowed
+            ok = both & (win / var_w < 0.8)
+            assert ok.sum() > 30
+            assert np.max(np.abs(a - b)[ok] / np.broadcast_to(var_w, a.shape)[ok]) <= 1e-4, name
+    assert np.all(np.isnan(dev.value[-1])) and np.all(np.isnan(dev.derivative[-1]))
+
+
+def test_signatures_of_no_pixels(ctx):
+    lum, disk = _test_image(32)
+    sig = compute_signatures(ctx, lum, disk, np.zeros((0, 2), int))
+    assert sig.value.shape == (0, sig.epsilons.size)
+
+
+def test_signature_inputs_are_checked(ctx):
+    lum, disk = _test_image(32)
+    with pytest.raises(ValueError, match="outside"):
+        compute_signatures(ctx, lum, disk, [[40, 3]])
+    with pytest.raises(ValueError, match="shape"):
+        compute_signatures(ctx, lum, disk, [1, 2, 3])
+    with pytest.raises(ValueError, match="match"):
+        compute_signatures(ctx, lum[:, :10], disk, [[3, 3]])
+
+
+# --- Fig. 4 analysis ---------------------------------------------------------
+
+def _curves():
+    eps = window_ladder()
+    u = np.log(eps / 0.1)
+    rise = 1.0 / (1.0 + np.exp(-2.5 * u))          # the initial increase, settling at 1
+    return eps, u, rise
+
+
+def test_analysis_widest_window_when_no_second_inflection():
+    eps, u, rise = _curves()
+    pick = analyse_signature(rise, np.zeros_like(eps), eps, floor=0.03, signal="value")
+    assert pick.case == "widest" and pick.index == eps.size - 1
+    assert pick.epsilon == pytest.approx(math.pi / 2)
+    assert pick.variance == pytest.approx(rise[-1])
+
+
+def test_analysis_second_inflection_when_the_curve_rises_again():
+    eps, u, rise = _curves()
+    v = rise + 0.5 * np.exp(3.0 * (u - np.log(1.0 / 0.1)))   # neighbours enter near ε = 1
+    pick = analyse_signature(v, np.zeros_like(eps), eps, floor=0.03, signal="value")
+    assert pick.case == "inflection"
+    assert 0.25 < pick.epsilon < 1.0
+    assert pick.variance == pytest.approx(1.0, rel=0.05)
+
+
+def test_analysis_next_minimum_after_an_overshoot():
+    eps, u, rise = _curves()
+    bump = 0.3 * np.exp(-((u - np.log(0.3 / 0.1)) ** 2) / 0.3)   # overshoot near ε = 0.3
+    v = rise + bump + 0.5 * np.exp(3.0 * (u - np.log(1.2 / 0.1)))
+    pick = analyse_signature(v, np.zeros_like(eps), eps, floor=0.03, signal="value")
+    assert pick.case == "minimum"
+    k = pick.index
+    assert v[k] <= v[k - 1] and v[k] <= v[k + 1]
+    assert pick.epsilon > 0.3
+
+
+def test_analysis_discards_degenerate_signatures():
+    eps, u, rise = _curves()
+    neg = -rise
+    assert analyse_signature(neg, np.zeros_like(eps), eps, floor=0.03, signal="value") is None
+    nan = np.full(eps.size, np.nan)
+    assert analyse_signature(nan, np.zeros_like(eps), eps, floor=0.03, signal="value") is None
+    # a curve still climbing steeply where it stops never settled (a flat signal: 36 (ε/3)²)
+    steep = 4.0 * eps ** 2
+    assert analyse_signature(steep, np.zeros_like(eps), eps, floor=0.03, signal="value") is None
+
+
+def test_analysis_feature_tests():
+    eps, u, rise = _curves()
+    # the value needs both flanks of a peak in the window
+    assert analyse_signature(rise, np.ones_like(eps), eps, floor=0.03, signal="value") is None
+    assert analyse_signature(rise, np.ones_like(eps), eps, floor=0.03, signal="derivative") is not None
+    assert analyse_signature(rise, np.zeros_like(eps), eps, floor=0.03, signal="derivative") is None
+    with pytest.raises(ValueError):
+        analyse_signature(rise, np.zeros_like(eps), eps, floor=0.03, signal="both")
+
+
+def test_analysis_floor_and_ceiling():
+    disk = Disk.inscribed(256, 256)
+    assert analysis_floor(disk) == pytest.approx(6.0 / 128)
+    assert analysis_ceiling(disk, (128, 128)) == pytest.approx(math.pi / 2)
+    assert analysis_ceiling(disk, (250, 128)) < 0.5
+    eps, u, rise = _curves()
+    pick = analyse_signature(rise, np.zeros_like(eps), eps, floor=0.03, ceiling=0.5, signal="value")
+    assert pick.epsilon <= 0.5
+
+
+# --- Fig. 5: accuracy on analytic primitives --------------------------------
+
+FIG5 = [  # kind, theta, phi, variance: blobs judged on R, edges on R'
+    ("blob", 0.70, 0.4, 0.005), ("blob", 0.90, 2.5, 0.01), ("blob", -0.60, -2.0, 0.02),
+    ("blob", 0.50, 1.2, 0.05), ("blob", 0.45, -0.7, 0.1),
+    ("edge", 0.80, 0.3, 0.005), ("edge", 0.60, 2.2, 0.02), ("edge", -0.50, -1.5, 0.05),
+    ("edge", 0.45, -2.8, 0.1),
+]
+
+
+def test_fig5_accuracy_at_three_resolutions(ctx):
+    results = {}
+    for size in (128, 256, 512):
+        errs = []
+        for kind, theta, phi, var in FIG5:
+            prim = Primitive(kind, theta, phi, var, rising=phi > 0)
+            img, disk, _ = primitive_matcap(size, prim)
+            est = estimate_component(ctx, img, disk, rois=[prim.roi(disk)],
+                                     signal="value" if kind == "blob" else "derivative")
+            assert est.signal == ("value" if kind == "blob" else "derivative")
+            assert not est.auto_roi and est.rois == [prim.roi(disk)]
+            results[(size, kind, theta, var)] = est.nu
+            errs.append(_rel_err(est.nu, var))
+        assert np.median(errs) <= 0.05, (size, errs)
+        assert np.max(errs) <= 0.15, (size, errs)
+    # independent of resolution
+    for kind, theta, phi, var in FIG5:
+        nus = [results[(size, kind, theta, var)] for size in (128, 256, 512)]
+        assert (max(nus) - min(nus)) / var <= 0.05, (kind, var, nus)
+
+
+def test_several_primitives_in_one_matcap(ctx):
+    prims = [Primitive("blob", 0.7, 0.3, 0.005), Primitive("blob", 0.8, 2.4, 0.02),
+             Primitive("edge", 0.75, -1.8, 0.01)]
+    img, disk, truth = primitive_matcap(256, prims)
+    for prim in truth:
+        est = estimate_component(ctx, img, disk, rois=[prim.roi(disk)],
+                                 signal="value" if prim.kind == "blob" else "derivative")
+        assert _rel_err(est.nu, prim.variance) <= 0.05
+
+
+@pytest.mark.parametrize("kind, var", [("blob", 0.005), ("blob", 0.02), ("edge", 0.01), ("edge", 0.05)])
+def test_auto_signal_matches_the_feature(ctx, kind, var):
+    prim = Primitive(kind, 0.6, 1.0, var)
+    img, disk, _ = primitive_matcap(128, prim)
+    est = estimate_component(ctx, img, disk, rois=[prim.roi(disk)], signal="auto")
+    assert est.signal == ("value" if kind == "blob" else "derivative")
+    assert _rel_err(est.nu, var) <= 0.05
+    assert est.mu == pytest.approx(mu_of_nu(est.nu))
+
+
+# --- automatic ROIs ------------------------------------------------------------
+
+@pytest.mark.parametrize("size", [128, 256])
+@pytest.mark.parametrize("kind, theta, var", [("blob", 0.7, 0.005), ("blob", 0.8, 0.02), ("edge", 0.8, 0.01)])
+def test_auto_roi_on_rings(ctx, size, kind, theta, var):
+    # a ring is the same profile along θ at every azimuth: every slice is exact
+    prim = Primitive(kind, theta, 0.0, var, ring=True)
+    img, disk, _ = primitive_matcap(size, prim)
+    est = estimate_component(ctx, img, disk)
+    assert est.auto_roi and est.rois
+    assert est.signal == ("value" if kind == "blob" else "derivative")
+    assert _rel_err(est.nu, var) <= 0.15
+    # the boxes sit on the ring
+    for x0, y0, x1, y1 in est.rois:
+        u = ((x0 + x1) / 2 - disk.cx) / disk.r
+        v = (disk.cy - (y0 + y1) / 2) / disk.r
+        assert abs(math.asin(min(1.0, math.hypot(u, v))) - theta) <= 3.0 * math.sqrt(var) + 4.0 / disk.r
+
+
+@pytest.mark.parametrize("size", [128, 256])
+def test_auto_roi_on_the_demo_specular(ctx, size):
+    demo = demo_components(size)
+    disk = demo["disk"]
+    truth = demo["params"]["high"]
+    est = estimate_component(ctx, demo["high"], disk)
+    assert est.auto_roi and est.signal == "value"
+    assert _rel_err(est.nu, truth["nu"]) <= 0.05
+    # one of the boxes holds the key light's highlight: the normal that warps onto it
+    n_key, seen = unwarp(np.asarray(demo["lights"][0].direction), truth["mu"])
+    assert seen
+    kx, ky = normal_to_pixel(n_key, disk)
+    assert any(x0 - 3 <= kx <= x1 + 3 and y0 - 3 <= ky <= y1 + 3 for x0, y0, x1, y1 in est.rois)
+    np.testing.assert_allclose(est.base_color, truth["base_color"], rtol=0.01)
+
+
+def test_auto_roi_avoids_a_clamped_highlight(ctx):
+    size = 128
+    clamped = Primitive("blob", 0.2, 0.8, 0.01, amplitude=3.0)   # its top is clipped to 1
+    other = Primitive("blob", 0.8, 0.0, 0.005, amplitude=0.7, ring=True)
+    img, disk, _ = primitive_matcap(size, [clamped, other])
+    img = np.minimum(img, 1.0)
+    sat = img.max(axis=-1) >= SATURATION_LEVEL
+    assert sat.sum() > 20
+    est = estimate_component(ctx, img, disk)
+    assert est.auto_roi and est.rois
+    for x0, y0, x1, y1 in est.rois:
+        assert not sat[max(0, y0 - 2):y1 + 2, max(0, x0 - 2):x1 + 2].any()
+    assert _rel_err(est.nu, other.variance) <= 0.15
+    # the same when the mask is given, as for a high-frequency component of a clamped input
+    high = img * 0.5
+    est2 = estimate_component(ctx, high, disk, saturated=sat)
+    for x0, y0, x1, y1 in est2.rois:
+        assert not sat[max(0, y0 - 2):y1 + 2, max(0, x0 - 2):x1 + 2].any()
+
+
+def test_auto_roi_ignores_noise_and_flat_regions(ctx):
+    size = 128
+    disk = Disk.inscribed(size, size)
+    mask = disk_mask(disk)
+    rng = np.random.default_rng(7)
+    # grey noise on a flat background, and the speckle a high-pass of such noise leaves
+    grey = (0.5 + rng.normal(0.0, 0.02, (size, size))) * mask
+    speckle = rng.random((size, size)) * 0.05 * mask
+    for lum in (grey, speckle):
+        assert noise_level(lum, disk) > 0.004
+        assert find_roi_candidates(lum, disk) == []
+        img = np.repeat(lum[..., None], 3, axis=-1).astype(np.float32)
+        est = estimate_component(ctx, img, disk)
+        assert est.nu > 0.05  # never a noise-sized variance (~1e-4 rad² here)
+    flat = np.where(mask[..., None], 0.4, 0.0).astype(np.float32) * np.ones(3, np.float32)
+    assert find_roi_candidates(luminance(flat), disk) == []
+    est = estimate_component(ctx, flat, disk)
+    assert "no_valid_signature" in est.warnings and est.nu == NU_FALLBACK
+
+
+def test_auto_roi_finds_a_blob_in_noise(ctx):
+    prim = Primitive("blob", 0.6, 0.5, 0.01, ring=True)
+    img, disk, _ = primitive_matcap(256, prim, background=0.1)
+    rng = np.random.default_rng(11)
+    img = img + (rng.normal(0.0, 0.005, img.shape[:2])[..., None] * disk_mask(disk)[..., None]).astype(np.float32)
+    est = estimate_component(ctx, img, disk)
+    assert est.signal == "value" and _rel_err(est.nu, prim.variance) <= 0.15
+
+
+# --- base colour, results, errors --------------------------------------------
+
+def test_base_color_is_read_at_the_maximum_luminance():
+    img, disk, _ = primitive_matcap(64, Primitive("blob", 0.5, 1.0, 0.01), color=(0.9, 0.5, 0.2))
+    color, (i, j) = base_color(img, disk)
+    lum = np.where(disk_mask(disk), luminance(img), -1)
+    assert lum[j, i] == lum.max()
+    np.testing.assert_allclose(color, img[j, i])
+
+
+def test_zero_component(ctx):
+    disk = Disk.inscribed(32, 32)
+    est = estimate_component(ctx, np.zeros((32, 32, 3), np.float32), disk)
+    assert est.base_color == (0.0, 0.0, 0.0)
+    assert "zero_component" in est.warnings
+    assert math.isfinite(est.nu) and 0.0 <= est.mu <= 1.0
+
+
+def test_to_json(ctx):
+    prim = Primitive("blob", 0.6, 0.5, 0.01)
+    img, disk, _ = primitive_matcap(64, prim)
+    est = estimate_component(ctx, img, disk, rois=[prim.roi(disk), (10, 10, 20, 20)])
+    doc = est.to_json()
+    assert set(doc) == {"base_color", "nu", "mu", "epsilon", "signal", "rois", "auto_roi", "warnings"}
+    assert doc["rois"] == [prim.roi(disk), [10, 10, 20, 20]] and doc["auto_roi"] is False
+    assert doc["signal"] in SIGNALS
+    json.dumps(doc, allow_nan=False)
+    assert isinstance(est, ComponentEstimate) and est.signatures.value.shape[0] == len(est.pixel_roi)
+
+
+def test_bad_inputs(ctx):
+    img, disk, _ = primitive_matcap(32, Primitive("blob", 0.6, 0.5, 0.01))
+    with pytest.raises(ValueError, match="signal"):
+        estimate_component(ctx, img, disk, signal="colour")
+    with pytest.raises(ValueError, match="RGB"):
+        estimate_component(ctx, img[..., 0], disk)
+    with pytest.raises(ValueError, match="match"):
+        estimate_component(ctx, img[:20], disk)
+    bad = img.copy()
+    bad[16, 16, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        estimate_component(ctx, bad, disk)
+    for roi, why in [((5, 5, 5, 9), "non-empty"), ((0, 0, 40, 4), "non-empty"), ((0, 0, 2, 2), "disk"),
+                     ((1.5, 2, 6, 7), "integers"), ((1, 2, 3), "integers"), (("a", 2, 3, 4), "integers")]:
+        with pytest.raises(ValueError, match=why):
+            estimate_component(ctx, img, disk, rois=[roi])
+    with pytest.raises(ValueError, match="empty"):
+        estimate_component(ctx, img, disk, rois=[])
+    with pytest.raises(ValueError, match="saturated"):
+        estimate_component(ctx, img, disk, saturated=np.zeros((3, 3), bool))
+
+
+# --- plot ------------------------------------------------------------------------
+
+def test_plot_signatures(ctx, tmp_path):
+    pytest.importorskip("matplotlib")
+    from clmatcap.plot import plot_signatures
+    demo = demo_components(96)
+    est = estimate_component(ctx, demo["high"], demo["disk"])
+    out = plot_signatures(est, tmp_path / "sig.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    empty = estimate_component(ctx, np.zeros((32, 32, 3), np.float32), Disk.inscribed(32, 32))
+    assert plot_signatures(empty, tmp_path / "empty.png").stat().st_size > 0
+
+
+def test_plot_without_matplotlib(ctx, tmp_path, monkeypatch):
+    from clmatcap.plot import plot_signatures
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    est = estimate_component(ctx, np.zeros((32, 32, 3), np.float32), Disk.inscribed(32, 32))
+    with pytest.raises(RuntimeError, match="matplotlib"):
+        plot_signatures(est, tmp_path / "x.png")
