@@ -1,0 +1,247 @@
+"""Blind-spot filling (clmatcap.inpaint, paper §4.2): the Poisson solver on cases with a known
+answer (a manufactured solution, a harmonic function), the radial guidance against its closed-form
+solution on a disc, and the full inpainting of unwarped maps."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pytest
+
+from clmatcap import conventions, inpaint
+from clmatcap.conventions import Disk
+from clmatcap.inpaint import inpaint_blind_spot, poisson_fill, radial_guidance
+from clmatcap.paraboloid import unwarp_to_paraboloid
+
+log = logging.getLogger(__name__)
+
+
+def polar_grid(size: int):
+    """Offsets (x right, y up) of the texel centres from the centre of a size × size image."""
+    c = np.arange(size) + 0.5 - size / 2
+    x, y = np.broadcast_arrays(c[None, :], -c[:, None])
+    return x, y, np.hypot(x, y), np.arctan2(y, x)
+
+
+def forward_differences(f: np.ndarray):
+    return f[:, 1:] - f[:, :-1], f[1:, :] - f[:-1, :]
+
+
+def poisson_residual(f, unknown, gx, gy):
+    """Σ_q (f_q - f_p - v_pq) over the in-image 4-neighbours q of each unknown p, v the forward guidance."""
+    res = np.zeros_like(f)
+    res[:, :-1] += f[:, 1:] - f[:, :-1] - gx          # right neighbour
+    res[:, 1:] += f[:, :-1] - f[:, 1:] + gx           # left neighbour
+    res[:-1, :] += f[1:, :] - f[:-1, :] - gy          # neighbour below
+    res[1:, :] += f[:-1, :] - f[1:, :] + gy           # neighbour above
+    return res[unknown]
+
+
+def smooth_map_component(disk: Disk) -> np.ndarray:
+    n, _ = conventions.disk_normals(disk)
+    _, phi = conventions.theta_phi(n)
+    return np.stack([0.6 + 0.4 * n[..., 0], 0.5 + 0.3 * np.cos(5 * phi), 0.2 + 0.8 * n[..., 1] ** 2],
+                    axis=-1).astype(np.float32)
+
+
+# --- the solver ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("channels", [None, 3])
+def test_manufactured_solution(channels):
+    """Guidance = the discrete gradient of f: the solution is f itself."""
+    size = 96
+    x, y, rho, _ = polar_grid(size)
+    f = np.sin(0.07 * x) * np.cos(0.05 * y) + 1e-3 * x * y + 0.5
+    if channels:
+        f = np.stack([f, f ** 2, np.exp(-rho / 40)], axis=-1)
+    unknown = np.hypot(x - 7, y + 4) < 30
+    image = f.copy()
+    image[unknown] = 123.0                             # ignored
+    gx, gy = forward_differences(f)
+    got = poisson_fill(image, unknown, gx, gy, tol=1e-12)
+    assert got.shape == f.shape and got.dtype == np.float64
+    assert np.abs(got - f).max() < 1e-5
+    np.testing.assert_array_equal(got[~unknown], f[~unknown])
+
+
+def test_manufactured_solution_touching_the_border():
+    """The image border is a zero-flux boundary: still exact for an unknown region that reaches it."""
+    size = 64
+    x, y, _, _ = polar_grid(size)
+    f = np.cos(0.1 * x + 0.05 * y)
+    unknown = (x > 5) & (np.abs(y) < 20)               # reaches the right border
+    gx, gy = forward_differences(f)
+    got = poisson_fill(np.where(unknown, 0.0, f), unknown, gx, gy, tol=1e-12)
+    assert np.abs(got - f).max() < 1e-5
+
+
+def test_laplace_reproduces_a_harmonic_function():
+    """Zero guidance: boundary values of a + b·x + c·y (discretely harmonic) are filled exactly."""
+    size = 80
+    x, y, _, _ = polar_grid(size)
+    f = np.stack([0.3 + 0.01 * x - 0.02 * y, 1.0 - 0.005 * x, 2.0 + 0.0 * x], axis=-1)
+    unknown = (np.abs(x) < 30) & (np.abs(y + 3) < 25) | (np.hypot(x + 20, y - 20) < 12)
+    got = poisson_fill(np.where(unknown[..., None], -1.0, f).astype(np.float32), unknown)
+    assert got.dtype == np.float32
+    assert np.abs(got - f).max() < 1e-5
+
+
+def test_direct_fallback_when_the_iteration_stops_short(caplog):
+    size = 48
+    x, y, _, _ = polar_grid(size)
+    f = 0.5 + 0.2 * np.sin(0.2 * x) * np.sin(0.3 * y)
+    unknown = np.hypot(x, y) < 15
+    gx, gy = forward_differences(f)
+    with caplog.at_level(logging.WARNING, logger="clmatcap.inpaint"):
+        got = poisson_fill(f * ~unknown, unknown, gx, gy, tol=1e-15, maxiter=1)
+    assert "solving" in caplog.text and "directly" in caplog.text
+    assert np.abs(got - f).max() < 1e-10
+
+
+def test_solver_is_built_once_per_mask():
+    x, y, rho, _ = polar_grid(40)
+    unknown = rho < 10
+    first = inpaint._system(unknown)
+    assert inpaint._system(unknown.copy()) is first
+    assert inpaint._system(rho < 11) is not first
+
+
+def test_solver_rejects_bad_input():
+    img = np.zeros((16, 16))
+    with pytest.raises(ValueError, match="touches no known"):
+        poisson_fill(img, np.ones((16, 16), bool))
+    with pytest.raises(ValueError, match="guidance_x"):
+        poisson_fill(img, np.eye(16, dtype=bool), np.zeros((16, 16)))
+    with pytest.raises(ValueError, match="does not match"):
+        poisson_fill(img, np.zeros((8, 8), bool))
+    bad = img.copy()
+    bad[0, 0] = np.nan                                 # under the mask: ignored
+    assert np.isfinite(poisson_fill(bad, np.eye(16, dtype=bool))).all()
+    bad[0, 1] = np.nan                                 # a known pixel
+    with pytest.raises(ValueError, match="non-finite"):
+        poisson_fill(bad, np.eye(16, dtype=bool))
+
+
+# --- the radial guidance -------------------------------------------------------------------
+
+@pytest.mark.parametrize("k", [1, 3, 8])
+def test_radial_fill_matches_the_disc_solution(k):
+    """Boundary colours 1 + ½cos kφ around a disc of radius R: the guided fill carries mode k as
+    F_k(ρ/R) = (k²x² − 4x^k)/(k² − 4) (module docstring), the membrane only as x^k."""
+    size, radius = 160, 60.0
+    _, _, rho, phi = polar_grid(size)
+    unknown = rho < radius
+    image = np.stack([1 + 0.5 * np.cos(k * phi), np.full_like(phi, 0.7), 1 + 0.3 * np.sin(k * phi)], -1)
+    gx, gy, initial = radial_guidance(image, unknown)
+    filled = poisson_fill(image, unknown, gx, gy, initial=initial, tol=1e-10)
+    membrane = poisson_fill(image, unknown, tol=1e-10)
+    np.testing.assert_allclose(filled[unknown, 1], 0.7, atol=1e-9)     # constant channel stays so
+    for x in (0.25, 0.5, 0.8):
+        ring = np.abs(rho / radius - x) < 0.02
+        amplitude = 2 * np.mean((filled[ring, 0] - 1) * np.cos(k * phi[ring])) / 0.5
+        amplitude_sin = 2 * np.mean((filled[ring, 2] - 1) * np.sin(k * phi[ring])) / 0.3
+        theory = (k * k * x * x - 4 * x ** k) / (k * k - 4)
+        assert amplitude == pytest.approx(theory, rel=0.05)
+        assert amplitude_sin == pytest.approx(theory, rel=0.05)
+        lap = 2 * np.mean((membrane[ring, 0] - 1) * np.cos(k * phi[ring])) / 0.5
+        assert lap == pytest.approx(x ** k, rel=0.05, abs=2e-3)
+
+
+def test_guidance_is_tangential_and_fades_to_the_centre():
+    size = 64
+    x, y, rho, phi = polar_grid(size)
+    unknown = rho < 24
+    image = np.stack([1 + 0.5 * np.cos(3 * phi)] * 3, -1)
+    gx, gy, initial = radial_guidance(image, unknown)
+    # Only edges touching the spot carry guidance; none is larger than the ring's own gradient.
+    touch_x = unknown[:, 1:] | unknown[:, :-1]
+    assert not gx[~touch_x].any()
+    assert np.abs(gx).max() <= np.abs(np.diff(image[..., 0], axis=1)).max() + 1e-12
+    # Near the centre the fade w = (ρ/R)² makes the guidance vanish.
+    centre = (np.abs(x[:, :-1] + 0.5) < 2) & (np.abs(y[:, :-1]) < 2)
+    assert np.abs(gx[centre]).max() < 0.02
+    np.testing.assert_array_equal(initial[~unknown], image[~unknown])
+
+
+# --- the full inpainting -------------------------------------------------------------------
+
+@pytest.mark.parametrize("mu", [0.0, 0.3, 0.8])
+def test_constant_ring_gives_a_constant_fill(ctx, mu):
+    disk, size = Disk.inscribed(64, 64), 48
+    colour = np.array([0.8, 0.5, 0.25], np.float32)
+    comp = np.broadcast_to(colour, (64, 64, 3)).copy()
+    pmap, known = unwarp_to_paraboloid(ctx, comp, disk, mu=mu, size=size)
+    assert (~known).any()
+    out = inpaint_blind_spot(pmap, known, size=size)
+    np.testing.assert_allclose(out, np.broadcast_to(colour, out.shape), atol=1e-6)
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.5])
+def test_inpainted_map_is_whole_seamless_and_non_negative(ctx, mu):
+    disk, size = Disk.inscribed(80, 80), 64
+    comp = smooth_map_component(disk)
+    comp += np.random.default_rng(1).random(comp.shape).astype(np.float32) * 0.3
+    pmap, known = unwarp_to_paraboloid(ctx, comp, disk, mu=mu, size=size)
+    out = inpaint_blind_spot(pmap, known, size=size)
+    assert out.shape == pmap.shape and out.dtype == np.float32
+    assert np.isfinite(out).all() and (out >= 0).all()
+    np.testing.assert_array_equal(out[known], pmap[known])
+    # Front-half unknowns (guard-band corners in the blind spot) hold the back half at their direction.
+    front_unknown = ~known[:, :size]
+    if mu == 0.0:
+        assert front_unknown.sum() > 0.2 * size * size
+    j, i = np.nonzero(front_unknown)
+    omega = conventions.paraboloid_directions(size)[j, i]
+    s, t = omega[:, 0] / (1 - omega[:, 2]), omega[:, 1] / (1 - omega[:, 2])
+    bx, by = (s + 1) * 0.5 * size - 0.5, (1 - t) * 0.5 * size - 0.5
+    back = out[:, size:].astype(np.float64)
+    i0, j0 = np.clip(np.floor(bx).astype(int), 0, size - 2), np.clip(np.floor(by).astype(int), 0, size - 2)
+    ax, ay = (bx - i0)[:, None], (by - j0)[:, None]
+    want = ((1 - ax) * (1 - ay) * back[j0, i0] + ax * (1 - ay) * back[j0, i0 + 1]
+            + (1 - ax) * ay * back[j0 + 1, i0] + ax * ay * back[j0 + 1, i0 + 1])
+    np.testing.assert_allclose(out[j, i], want, atol=1e-5)
+    # The fill stays within the range of the colours that bound it.
+    assert out.max() <= pmap[known].max() + 1e-6
+
+
+def test_back_half_without_known_texels_is_rejected():
+    size = 8
+    with pytest.raises(ValueError, match="no known texel"):
+        inpaint_blind_spot(np.zeros((size, 2 * size, 3), np.float32),
+                           np.concatenate([np.ones((size, size), bool), np.zeros((size, size), bool)], 1),
+                           size=size)
+    with pytest.raises(ValueError, match="want a"):
+        inpaint_blind_spot(np.zeros((size, size, 3), np.float32), np.ones((size, size), bool), size=size)
+
+
+def test_convergence_on_a_512_map(ctx, record_property):
+    """µ = 0 (the whole back disc unknown, 206k texels): the solve's residual is small."""
+    size = 512
+    disk = Disk.inscribed(256, 256)
+    comp = smooth_map_component(disk)
+    pmap, known = unwarp_to_paraboloid(ctx, comp, disk, mu=0.0, size=size)
+    back, unknown = pmap[:, size:].astype(np.float64), ~known[:, size:]
+    assert unknown.sum() > 0.78 * size * size
+    gx, gy, initial = radial_guidance(back, unknown)
+    start = time.perf_counter()
+    filled = poisson_fill(back, unknown, gx, gy, initial=initial)
+    solve_s = time.perf_counter() - start
+    # The documented criterion, ||b - Af|| <= tol ||b||, with b the residual of f = 0 on Ω ...
+    residual = poisson_residual(filled, unknown, gx, gy)
+    rhs = poisson_residual(np.where(unknown[..., None], 0.0, back), unknown, gx, gy)
+    for c in range(3):
+        assert np.linalg.norm(residual[:, c]) <= 2 * inpaint.DEFAULT_TOL * np.linalg.norm(rhs[:, c])
+    assert np.abs(residual).max() < 1e-4
+    # ... and the solution agrees with a solve run to 1e-10.
+    tight = poisson_fill(back, unknown, gx, gy, initial=filled, tol=1e-10)
+    assert np.abs(filled - tight).max() < 1e-4
+    inpaint._cache.clear()
+    start = time.perf_counter()
+    out = inpaint_blind_spot(pmap, known, size=size)
+    total_s = time.perf_counter() - start
+    assert np.isfinite(out).all()
+    record_property("poisson_solve_512_s", round(solve_s, 3))
+    record_property("inpaint_512_s", round(total_s, 3))
+    log.info("S=512, mu=0: solve %.3f s, inpaint (uncached) %.3f s", solve_s, total_s)
