@@ -105,6 +105,7 @@ class Decomposition:
         disk = self.matcap.disk
         method = (source.get("disk") or {}).get("method", "inscribed")
         origin = {"background": "detected", "outline": "detected"}.get(method, method)
+        return {
             "schema": SCHEMA_ID,
             "source": source,
             "disk": {"cx": disk.cx, "cy": disk.cy, "r": disk.r, "origin": origin},
