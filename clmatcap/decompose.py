@@ -16,15 +16,16 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pyopencl as cl
 
 from . import __version__
-from .conventions import Disk
+from .conventions import Disk, mu_of_nu
 from .device import device_name
 from .estimate import ComponentEstimate, estimate_component, saturation_mask
 from .images import MatCap, read_matcap, write_exr, write_image
@@ -41,6 +42,13 @@ CONVENTION = ("view space +x right, +y up, +z toward the viewer; texel (i, j) of
               "back direction (2s, 2t, -(1-s^2-t^2))/(1+s^2+t^2); values are white-balanced "
               "(divided by base_color); render: base_color * map(warp(n, mu))")
 Box = tuple[int, int, int, int]
+
+# The opening's structuring function is the clamped cosine n_p·n_q, so no
+# feature it leaves in the low component is narrower than a cosine lobe, whose
+# variance along θ is π²/4 - 2 (∫t² cos t / ∫cos t over [-π/2, π/2]).
+NU_OPENING = math.pi ** 2 / 4 - 2
+# Where µ(ν) = 1 - 0.3ν - 1.1ν² reaches 0: the diffuse end of the correlation.
+NU_DIFFUSE = (-0.3 + math.sqrt(0.09 + 4.4)) / 2.2
 
 
 @dataclass(frozen=True)
@@ -127,6 +135,23 @@ class Decomposition:
         return data
 
 
+def _bound_low(estimate: ComponentEstimate, origin: str) -> ComponentEstimate:
+    """Keep the low component's ν within what it can be (see NU_OPENING, NU_DIFFUSE).
+
+    A low component on which no signature settles is wider than the widest
+    window measures: it is taken as diffuse, µ = 0 (paper §3.1).  An opening's
+    low component estimated narrower than the structuring lobe has settled on
+    a kink the opening leaves where it cut a highlight: it is raised to it.
+    """
+    if "no_valid_signature" in estimate.warnings:
+        nu, note = NU_DIFFUSE, "wider_than_measurable"
+    elif origin == "opening" and estimate.nu < NU_OPENING:
+        nu, note = NU_OPENING, "raised_to_opening_width"
+    else:
+        return estimate
+    return replace(estimate, nu=nu, mu=mu_of_nu(nu), warnings=[*estimate.warnings, note])
+
+
 def _white_balance(image: np.ndarray, base_color) -> np.ndarray:
     """R* = R / α0 per channel (§4.2); a channel with α0 = 0 holds nothing and stays 0."""
     alpha0 = np.asarray(base_color, dtype=np.float32)
@@ -189,6 +214,7 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
     for name, image in zip(("low", "high"), images):
         estimates[name] = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]] or None,
                                              signal=settings.signal, saturated=saturated)
+    estimates["low"] = _bound_low(estimates["low"], origin)
     timings["estimate"] = time.perf_counter() - t
     t = time.perf_counter()
     for name, image in zip(("low", "high"), images):

@@ -843,7 +843,7 @@ def estimate_component(ctx: cl.Context, image: np.ndarray, disk: Disk, *, rois=N
 
     if color == (0.0, 0.0, 0.0):
         warnings += ["zero_component", "no_valid_signature"]
-        log.warning("component is black everywhere: base colour 0 and ν = %.3f", NU_FALLBACK)
+        log.info("component is black everywhere: base colour 0 and ν = %.3f", NU_FALLBACK)
         return ComponentEstimate(color, NU_FALLBACK, mu_of_nu(NU_FALLBACK), WINDOW_MAX,
                                  signals[0], boxes or [], auto, warnings, floor=floor)
 
@@ -893,7 +893,7 @@ def estimate_component(ctx: cl.Context, image: np.ndarray, disk: Disk, *, rois=N
     best = _best(picks)
     if best is None:
         warnings.append("no_valid_signature")
-        log.warning("no valid variance signature in %d ROI pixel(s): ν = %.3f (widest window)",
+        log.info("no valid variance signature in %d ROI pixel(s): ν = %.3f (widest window)",
                     len(pixels), NU_FALLBACK)
         return ComponentEstimate(color, NU_FALLBACK, mu_of_nu(NU_FALLBACK), WINDOW_MAX,
                                  signals[0], boxes, auto, warnings, sig, picks, owner, None, floor)
