@@ -1,0 +1,100 @@
+"""The real sample MatCaps (../shared/matcaps): every one converts, and the
+opening's split of Blender's layered EXRs is compared with the artist's (Fig. 8).
+
+Skipped, with the reason, when the folder is not beside the checkout.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from clmatcap.cli import main
+from clmatcap.conventions import disk_mask
+from clmatcap.images import read_exr, read_matcap
+from clmatcap.separate import separate
+from clmatcap.sidecar import schema
+
+pytestmark = pytest.mark.realset
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".exr", ".hdr", ".tif", ".tiff"}
+
+
+@pytest.fixture(scope="module")
+def converted(real_matcaps, tmp_path_factory):
+    out = tmp_path_factory.mktemp("real")
+    report = out / "report.json"
+    result = CliRunner().invoke(main, ["-q", "convert", str(real_matcaps), "-o", str(out), "--jobs", "2",
+                                       "--report", str(report)], catch_exceptions=False)
+    return out, result, json.loads(report.read_text())
+
+
+def test_every_real_matcap_converts(real_matcaps, converted):
+    out, result, report = converted
+    inputs = sorted(p for p in real_matcaps.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    assert len(inputs) == 46
+    assert result.exit_code == 0, result.output
+    failed = [f for f in report["files"] if f["status"] != "converted"]
+    assert not failed, failed
+    validator = jsonschema.Draft202012Validator(schema())
+    index = {e["file"]: e for e in json.loads((real_matcaps / "index.json").read_text())}
+    for path in inputs:
+        sidecar = json.loads((out / f"{path.stem}.json").read_text())
+        validator.validate(sidecar)
+        assert sidecar["source"]["sha256"] == index[path.name]["sha256"]
+        size = sidecar["paraboloid"]["size"]
+        for name in ("low", "high"):
+            comp = sidecar["components"][name]
+            pixels, attrs = read_exr(out / comp["file"])
+            assert pixels.shape == (size, 2 * size, 3)
+            assert np.isfinite(pixels).all() and pixels.min() >= 0
+            assert attrs["clmatcap:component"] == name
+            assert 0.0 <= comp["mu"] <= 1.0 and comp["nu"] > 0
+
+
+def test_blender_layers_are_taken_as_the_components(real_matcaps, converted):
+    out, _, _ = converted
+    layered = [p for p in sorted(real_matcaps.glob("blender53_*.exr")) if p.stem != "blender53_check_normal_plus_y"]
+    assert len(layered) == 14
+    for path in layered:
+        sidecar = json.loads((out / f"{path.stem}.json").read_text())
+        assert sidecar["source"]["layers"] is True
+        assert {c["origin"] for c in sidecar["components"].values()} == {"layer"}
+    plain = json.loads((out / "blender53_check_normal_plus_y.json").read_text())
+    assert plain["components"]["low"]["origin"] == "opening"
+
+
+def test_opening_split_against_the_artists_split(ctx, real_matcaps, record_property):
+    """Fig. 8: the opening of diffuse + specular against Blender's own layers.
+
+    By construction both splits add up to the same image; where they differ
+    is how much smooth light each calls low-frequency.  The differences are
+    recorded (junit properties) and must stay where they were measured.
+    """
+    rows = {}
+    for path in sorted(real_matcaps.glob("blender53_*.exr")):
+        matcap = read_matcap(path)
+        if matcap.layers is None:
+            continue
+        rgb, (diffuse, specular) = matcap.nonnegative()
+        split = separate(ctx, rgb, matcap.disk)
+        mask = disk_mask(matcap.disk)
+        total = float(rgb[mask].sum())
+        np.testing.assert_allclose(split.low[mask] + split.high[mask], rgb[mask], rtol=1e-6, atol=1e-6)
+        rows[path.stem] = {
+            "artist_low_share": float(diffuse[mask].sum()) / total,
+            "opening_low_share": float(split.low[mask].sum()) / total,
+            "relative_l1": float(np.abs(split.low[mask] - diffuse[mask]).sum()) / total,
+        }
+    record_property("fig8_comparison", json.dumps(rows))
+    assert len(rows) == 14
+    l1 = sorted(r["relative_l1"] for r in rows.values())
+    # measured: median 0.24, the banded toon diffuse (not low-frequency at all) 0.89
+    assert np.median(l1) < 0.3
+    # soft diffuse layers are recovered closely
+    for stem in ("blender53_clay_studio", "blender53_red_wax", "blender53_resin"):
+        assert rows[stem]["relative_l1"] < 0.12, (stem, rows[stem])
