@@ -29,7 +29,8 @@ def test_every_kernel_source_is_found():
                                          "CI's non-editable install")
 def test_non_editable_install_ships_kernels_and_schema():
     package = Path(clmatcap.__file__).resolve().parent
-    assert REPO not in package.parents, f"tests imported the checkout ({package}), not the installed package"
+    assert package != REPO / "clmatcap" and "site-packages" in package.parts, \
+        f"tests imported the checkout ({package}), not the installed package"
     assert kernel_dir() == package / "kernels"
     files = {str(f) for f in metadata.distribution("clmatcap").files or []}
     for name in ("kernels/common.h", "kernels/morphology.cl", "kernels/signature.cl", "kernels/paraboloid.cl",
