@@ -238,7 +238,8 @@ class Morphology:
         sext_n = np.take_along_axis(ext_n, sbest[..., None].astype(np.int64), axis=1)
         ext_buf = self._buffer(ext.astype(np.float32))
         args = [np.int32(nblocks), np.int32(nsupers), None,
-                buffers["cone"], buffers["cone_cs"], ext_buf, self._buffer(own.astype(np.float32)),
+                buffers["cone"], buffers["cone_cs"], ext_buf, self._buffer(ext_n),
+                self._buffer(own.astype(np.float32)),
                 buffers["scone"], buffers["scone_cs"], self._buffer(sext.astype(np.float32)),
                 self._buffer(sext_n), self._buffer(sbest), buffers["sstart"]]
         kernel = self.kernels["dilate"]["block_candidates"]

@@ -114,13 +114,15 @@ inline int may_beat(float e, float cc, float b)
 
 /* One work item per query block T: the bound b_c that all its pixels reach
  * (and the block k_c that gives it), then the source blocks that may beat
- * it, found by descending from the super-blocks.  With write == 0 it counts
- * them into count[T]; with write == 1 it lists them from offset[T] on, the
- * blocks T, k_0, k_1, k_2 first so that the evaluation starts from a good
- * bound. */
+ * it, found by descending from the super-blocks; the bound tightens as the
+ * descent meets blocks whose extreme pixel every pixel of T reaches.  With
+ * write == 0 it counts them into count[T]; with write == 1 it lists them
+ * from offset[T] on, T and the final k_c first, so that the evaluation starts
+ * from a good bound.  Both passes make the same decisions. */
 __kernel void block_candidates(const int nblocks, const int nsupers, const int write,
                                __global const float4 *cone, __global const float2 *cone_cs,
-                               __global const float *ext, __global const float *own,
+                               __global const float *ext, __global const float4 *ext_n,
+                               __global const float *own,
                                __global const float4 *scone, __global const float2 *scone_cs,
                                __global const float *sext, __global const float4 *sext_n,
                                __global const int *sbest, __global const int *sstart,
@@ -141,30 +143,55 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int w
         if (r1 > b1) { b1 = r1; k1 = sbest[nsupers + s]; }
         if (r2 > b2) { b2 = r2; k2 = sbest[2 * nsupers + s]; }
     }
-    int n = write ? offset[t] : 0;
-    /* the blocks that give the bounds come first, without repeats */
-    const int first[4] = {t, k0, k1, k2};
+    const int base = write ? offset[t] : 0;
+    int n = base;
+    /* the seeds come first, without repeats */
+    const int seed[4] = {t, k0, k1, k2};
     for (int i = 0; i < 4; ++i) {
         int seen = 0;
-        for (int j = 0; j < i; ++j) seen |= first[j] == first[i];
-        if (!seen) { if (write) candidates[n] = first[i]; ++n; }
+        for (int j = 0; j < i; ++j) seen |= seed[j] == seed[i];
+        if (!seen) { if (write) candidates[n] = seed[i]; ++n; }
     }
+    const int nseeds = n - base;
+    int p0 = -1, p1 = -1, p2 = -1;   /* list positions of better blocks met in the descent */
     for (int s = 0; s < nsupers; ++s) {
         const float cs = cos_closest(CONE_DOT(ct, scone[s]), cst.x, cst.y, scone_cs[s].x, scone_cs[s].y);
         if (!(may_beat(sext[s], cs, b0) || may_beat(sext[nsupers + s], cs, b1)
               || may_beat(sext[2 * nsupers + s], cs, b2)))
             continue;
         for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
-            if (k == t || k == k0 || k == k1 || k == k2) continue;
+            if (k == seed[0] || k == seed[1] || k == seed[2] || k == seed[3]) continue;
             const float cc = cos_closest(CONE_DOT(ct, cone[k]), cst.x, cst.y, cone_cs[k].x, cone_cs[k].y);
-            if (may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
-                || may_beat(ext[2 * nblocks + k], cc, b2)) {
-                if (write) candidates[n] = k;
-                ++n;
-            }
+            if (!(may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
+                  || may_beat(ext[2 * nblocks + k], cc, b2)))
+                continue;
+            if (write) candidates[n] = k;
+            ++n;
+            /* a kept block may raise the bound every pixel of T reaches */
+            const float r0 = reachable(ext[k], cos_farthest(CONE_DOT(ct, ext_n[k]), cst.x, cst.y));
+            const float r1 = reachable(ext[nblocks + k], cos_farthest(CONE_DOT(ct, ext_n[nblocks + k]), cst.x, cst.y));
+            const float r2 = reachable(ext[2 * nblocks + k], cos_farthest(CONE_DOT(ct, ext_n[2 * nblocks + k]), cst.x, cst.y));
+            if (r0 > b0) { b0 = r0; p0 = n - 1; }
+            if (r1 > b1) { b1 = r1; p1 = n - 1; }
+            if (r2 > b2) { b2 = r2; p2 = n - 1; }
         }
     }
-    if (!write) count[t] = n;
+    if (!write) { count[t] = n; return; }
+    /* move the blocks that gave the final bounds right after the seeds */
+    int pos[3] = {p0, p1, p2};
+    int front = base + nseeds;
+    for (int i = 0; i < 3; ++i) {
+        const int p = pos[i];
+        if (p < front) continue;                 /* none, or already moved */
+        const int tmp = candidates[front];
+        candidates[front] = candidates[p];
+        candidates[p] = tmp;
+        for (int j = i + 1; j < 3; ++j) {
+            if (pos[j] == p) pos[j] = -1;        /* the same block, now in front */
+            else if (pos[j] == front) pos[j] = p; /* the displaced block moved to p */
+        }
+        ++front;
+    }
 }
 
 /* One work group of 16 work items per query block T; each work item owns four
