@@ -43,6 +43,7 @@ SUPER = 4               # blocks per super-block side
 # bounds can never prune a block that holds the true extremum.
 CONE_SLACK = 2e-3
 REFERENCE_LOCAL = 64
+TILE_LOCAL = 8
 
 
 @dataclass(frozen=True)
@@ -210,7 +211,8 @@ class Morphology:
         out = np.empty_like(padded)
         out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
         self.kernels["dilate"]["dilate_blocks"](
-            self.queue, (geo.nblocks * 16,), (16,), np.int32(padded.shape[1]), np.int32(geo.nblocks),
+            self.queue, (round_up(geo.nblocks, TILE_LOCAL),), (TILE_LOCAL,),
+            np.int32(padded.shape[1]), np.int32(geo.nblocks),
             buffers["pnx"], buffers["pny"], buffers["pnz"], self._buffer(padded),
             buffers["cone"], buffers["cone_cs"], ext_buf, offset_buf, cand_buf, out_buf)
         cl.enqueue_copy(self.queue, out, out_buf)

@@ -194,51 +194,53 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int w
     }
 }
 
-/* One work group of 16 work items per query block T; each work item owns four
- * of its 64 pixel slots (lid, lid + 16, lid + 32, lid + 48) and runs through
- * the surviving source blocks 16 pixels at a time, skipping a block when none
- * of its four pixels can gain from it (per-pixel cone bound against the best
- * found so far).  Blocks are padded to 64 slots with zero normals and zero
- * values, which can never win a maximum.
+/* One work item per query block T, its 64 pixel slots held as four 16-wide
+ * vectors (lanes are query pixels).  It runs through T's surviving source
+ * blocks, skips a block when no lane can gain from it (per-pixel cone bound
+ * against that pixel's best so far, all 64 tested at once), and otherwise
+ * takes the block's 64 source pixels one by one, each against all 64 query
+ * pixels.  Blocks are padded to 64 slots with zero normals and zero values,
+ * which can never win a maximum.
  *
  * Only the dilation D(w)(p) = max_q w_q (n_p . n_q) runs here: the erosion is
  * 1 / D(1 / v), since min_q v_q / d = 1 / max_q d / v_q over d > 0, and pairs
  * with d <= 0 give d / v_q <= 0 (or NaN for 0 * inf, which ?: ignores) below
  * the self term.  That trades three divisions per pair for one per pixel. */
 #define SLOTS 64
-#define DILATE16(r, w, d) { float16 t_ = (w) * (d); r = t_ > r ? t_ : r; }
+#define MAX16(r, t) r = (t) > r ? (t) : r
 
-inline float hmax16(float16 a)
+inline int any16(int16 m)
 {
-    float8 b = a.lo > a.hi ? a.lo : a.hi;
-    float4 c = b.lo > b.hi ? b.lo : b.hi;
-    float2 e = c.lo > c.hi ? c.lo : c.hi;
-    return e.x > e.y ? e.x : e.y;
+    int8 a = m.lo | m.hi;
+    int4 b = a.lo | a.hi;
+    int2 c = b.lo | b.hi;
+    return (c.x | c.y) != 0;
 }
 
-#define QUERY_DECL(i) \
-    const int s##i = t * SLOTS + lid + 16 * i; \
-    const float px##i = nx[s##i], py##i = ny[s##i], pz##i = nz[s##i]; \
-    float16 a##i = (float16)(-INF_F), b##i = (float16)(-INF_F), c##i = (float16)(-INF_F); \
-    float ba##i = -INF_F, bb##i = -INF_F, bc##i = -INF_F;
-
-/* Can source block k (cone ck, csk; channel maxima e) beat a pixel's best? */
-inline int gains(float px, float py, float pz, float4 ck, float2 csk,
-                 float e0, float e1, float e2, float b0, float b1, float b2)
+/* Lanes whose pixel may gain from a block of cone (ck, csk) and maxima e. */
+inline int16 gains16(float16 px, float16 py, float16 pz, float4 ck, float2 csk,
+                     float e0, float e1, float e2, float16 b0, float16 b1, float16 b2)
 {
-    const float cc = cos_closest(px * ck.x + py * ck.y + pz * ck.z, 1.0f, 0.0f, csk.x, csk.y);
-    return may_beat(e0, cc, b0) || may_beat(e1, cc, b1) || may_beat(e2, cc, b2);
+    const float16 ca = px * ck.x + py * ck.y + pz * ck.z;
+    const float16 s2 = 1.0f - ca * ca;
+    const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
+    const float16 cc = ca >= csk.x ? (float16)(1.0f) : ca * csk.x + sa * csk.y;
+    const float16 slack = 1.0f - 1e-6f;
+    return (e0 * cc > b0 * slack) | (e1 * cc > b1 * slack) | (e2 * cc > b2 * slack);
 }
 
-#define QUERY_GAINS(i) gains(px##i, py##i, pz##i, ck, csk, e0, e1, e2, ba##i, bb##i, bc##i)
+#define LANES_DECL(i) \
+    const float16 px##i = vload16(4 * t + i, nx), py##i = vload16(4 * t + i, ny), pz##i = vload16(4 * t + i, nz); \
+    float16 a##i = (float16)(-INF_F), b##i = (float16)(-INF_F), c##i = (float16)(-INF_F);
 
-#define QUERY_STEP(i) { \
-    const float16 d = (float16)(px##i) * NX + (float16)(py##i) * NY + (float16)(pz##i) * NZ; \
-    DILATE16(a##i, W0, d); DILATE16(b##i, W1, d); DILATE16(c##i, W2, d); }
+#define LANES_GAIN(i) gains16(px##i, py##i, pz##i, ck, csk, e0, e1, e2, a##i, b##i, c##i)
 
-#define QUERY_BEST(i) { ba##i = hmax16(a##i); bb##i = hmax16(b##i); bc##i = hmax16(c##i); }
+#define LANES_STEP(i) { \
+    const float16 d = px##i * qx + py##i * qy + pz##i * qz; \
+    MAX16(a##i, w0 * d); MAX16(b##i, w1 * d); MAX16(c##i, w2 * d); }
 
-#define QUERY_STORE(i) { out[s##i] = hmax16(a##i); out[n + s##i] = hmax16(b##i); out[2 * n + s##i] = hmax16(c##i); }
+#define LANES_STORE(i) \
+    vstore16(a##i, 4 * t + i, out); vstore16(b##i, 4 * t + i, out + n); vstore16(c##i, 4 * t + i, out + 2 * n);
 
 __kernel void dilate_blocks(const int n, const int nblocks,
                             __global const float *nx, __global const float *ny,
@@ -248,30 +250,23 @@ __kernel void dilate_blocks(const int n, const int nblocks,
                             __global const int *offset, __global const int *candidates,
                             __global float *out)
 {
-    const int t = get_group_id(0);
-    const int lid = get_local_id(0);
-    QUERY_DECL(0) QUERY_DECL(1) QUERY_DECL(2) QUERY_DECL(3)
+    const int t = get_global_id(0);
+    if (t >= nblocks) return;
+    LANES_DECL(0) LANES_DECL(1) LANES_DECL(2) LANES_DECL(3)
     const int c_end = offset[t + 1];
-    int evaluated = 0;
     for (int c = offset[t]; c < c_end; ++c) {
         const int k = candidates[c];
         const float4 ck = cone[k];
         const float2 csk = cone_cs[k];
         const float e0 = ext[k], e1 = ext[nblocks + k], e2 = ext[2 * nblocks + k];
-        if (!(QUERY_GAINS(0) || QUERY_GAINS(1) || QUERY_GAINS(2) || QUERY_GAINS(3)))
+        if (!any16(LANES_GAIN(0) | LANES_GAIN(1) | LANES_GAIN(2) | LANES_GAIN(3)))
             continue;
-        const int base = k * SLOTS;
-        for (int chunk = 0; chunk < SLOTS; chunk += 16) {
-            const int q = (base + chunk) / 16;
-            const float16 NX = vload16(q, nx), NY = vload16(q, ny), NZ = vload16(q, nz);
-            const float16 W0 = vload16(q, w), W1 = vload16(q, w + n), W2 = vload16(q, w + 2 * n);
-            QUERY_STEP(0) QUERY_STEP(1) QUERY_STEP(2) QUERY_STEP(3)
-        }
-        /* The horizontal maxima cost as much as a block: refresh the bests
-         * every fourth block; a stale best only prunes less. */
-        if ((++evaluated & 3) == 0) {
-            QUERY_BEST(0) QUERY_BEST(1) QUERY_BEST(2) QUERY_BEST(3)
+        const int q_end = (k + 1) * SLOTS;
+        for (int q = k * SLOTS; q < q_end; ++q) {
+            const float qx = nx[q], qy = ny[q], qz = nz[q];
+            const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q];
+            LANES_STEP(0) LANES_STEP(1) LANES_STEP(2) LANES_STEP(3)
         }
     }
-    QUERY_STORE(0) QUERY_STORE(1) QUERY_STORE(2) QUERY_STORE(3)
+    LANES_STORE(0) LANES_STORE(1) LANES_STORE(2) LANES_STORE(3)
 }
