@@ -1,4 +1,4 @@
-"""Command line: ``clmatcap convert``, ``estimate``, ``samples``, ``devices``.
+"""Command line: ``clmatcap convert``, ``bench``, ``estimate``, ``samples``, ``devices``.
 
 A thin layer over the Python API; every error the user can fix comes out as
 one line on stderr with a non-zero exit status, never a traceback.
@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import logging
 import sys
-import tempfile
 from pathlib import Path
 
 import click
@@ -106,10 +105,17 @@ def _context(click_ctx):
 
 # ------------------------------------------------------------------ convert
 
+def _given(click_ctx, name: str) -> bool:
+    """Whether an option was set on the command line (or its environment variable), not defaulted."""
+    from click.core import ParameterSource
+    return click_ctx.get_parameter_source(name) in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
+
+
 @main.command()
 @click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
-@click.option("-o", "--output", "outdir", type=click.Path(path_type=Path, file_okay=False), required=True,
-              help="Folder for NAME.low.exr, NAME.high.exr and NAME.json.")
+@click.option("-o", "--output", "outdir", type=click.Path(path_type=Path, file_okay=False), default=None,
+              help="Folder for NAME.low.exr, NAME.high.exr and NAME.json.  Input folders are mirrored "
+                   "below it.  Required unless the manifest names one (then this overrides it).")
 @click.option("--opening", type=click.Choice(["blocks", "reference"]), default="blocks", show_default=True,
               help="Exact opening method: branch and bound over pixel blocks, or the O(M²) definition.")
 @click.option("--size", "paraboloid_size", type=click.IntRange(8, 8192), default=None,
@@ -128,34 +134,179 @@ def _context(click_ctx):
               help="Signal whose variance signatures give ν: R, its θ-derivative R′, or the better of both.")
 @click.option("--keep-layers", is_flag=True,
               help="Also write the MatCap-space components (NAME.low.matcap.exr, NAME.low.balanced.exr, ...).")
+@click.option("-m", "--manifest", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="A TOML job (see manifests/): inputs, output folder, defaults, per-file overrides.  "
+                   "Options given here override its defaults.")
+@click.option("-j", "--jobs", type=click.IntRange(1, 1024), default=None,
+              help="Worker processes, each with its own OpenCL context (default: the cores; 1 converts in "
+                   "this process).  With --scheduler: files in flight (default: the cluster's threads).")
+@click.option("--force", is_flag=True, help="Convert even files whose outputs are current.")
+@click.option("--scheduler", metavar="tcp://HOST:PORT", default=None,
+              help="Run on a Dask distributed cluster (pip install 'clmatcap[dask]'); the workers must "
+                   "see the same paths.")
+@click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Write the run's report (JSON: per-file status, stage timings, ν and µ, totals) here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout instead of the summary.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress, no per-file lines, no summary: only failures.")
 @click.pass_context
 def convert(click_ctx, inputs, outdir, opening, paraboloid_size, colorspace, separate, disk,
-            rois_low, rois_high, signal, keep_layers):
+            rois_low, rois_high, signal, keep_layers, manifest, jobs, force, scheduler, report_path, as_json,
+            quiet):
     """Decompose MatCap files into EXR pairs and JSON sidecars.
+
+    INPUTS are files, folders (walked recursively for every image format
+    OpenImageIO reads) or globs.  Files whose outputs are current (same
+    source hash, tool version and settings) are skipped, so an interrupted
+    run is finished by running it again.  Exit status: 0 when every file was
+    converted or skipped, 1 when some failed, 2 on a usage error, 130 when
+    interrupted.
 
     With no INPUTS, converts clmatcap's built-in generated MatCap.
     """
-    from .decompose import Settings, decompose, write_outputs
+    from .decompose import Settings
+    from .manifest import ManifestError, load_manifest
+    from .runner import discover, make_executor, plan_jobs, run_batch, summary_table
 
-    settings = Settings(opening=opening, paraboloid_size=paraboloid_size, colorspace=colorspace,
-                        separate=separate, disk=disk, rois_low=_check_boxes(rois_low, "--roi-low"),
-                        rois_high=_check_boxes(rois_high, "--roi-high"), signal=signal)
-    cl_ctx = _context(click_ctx)
-    with tempfile.TemporaryDirectory(prefix="clmatcap-") as scratch:
-        if not inputs:
-            from .samples import write_builtin_samples
-            inputs = write_builtin_samples(Path(scratch), names=["demo"])
-            log.info("no input given: converting the built-in demo MatCap")
-        failures = 0
-        for path in inputs:
-            try:
-                dec = decompose(cl_ctx, path, settings=settings)
-                write_outputs(dec, outdir, path.stem, keep_layers=keep_layers)
-            except ClmatcapError as exc:
-                failures += 1
-                click.echo(f"clmatcap: error: {exc}", err=True)
-    if failures:
+    if quiet or click_ctx.obj.get("quiet"):
+        logging.getLogger("clmatcap").setLevel(logging.WARNING)
+    rois_low = _check_boxes(rois_low, "--roi-low")
+    rois_high = _check_boxes(rois_high, "--roi-high")
+    values = {"opening": opening, "paraboloid_size": paraboloid_size, "colorspace": colorspace,
+              "separate": separate, "disk": disk, "rois_low": rois_low, "rois_high": rois_high, "signal": signal}
+    if manifest is not None and inputs:
+        raise click.UsageError("give INPUTS or --manifest, not both")
+
+    job_file = None
+    if manifest is not None:
+        try:
+            job_file = load_manifest(manifest)
+        except ManifestError as exc:
+            click.echo(f"clmatcap: error: {exc}", err=True)
+            click_ctx.exit(2)
+        outdir = outdir if outdir is not None else job_file.output
+        if outdir is None:
+            raise click.UsageError(f"{manifest} names no output folder: give -o/--output")
+        explicit = {k: v for k, v in values.items() if _given(click_ctx, k)}
+        base = Settings(**{**job_file.defaults, **explicit})
+        keep_layers = keep_layers if _given(click_ctx, "keep_layers") else job_file.keep_layers
+    else:
+        if outdir is None:
+            raise click.UsageError("Missing option '-o' / '--output'.")
+        base = Settings(**values)
+
+    sources = []
+    if job_file is not None:
+        sources = discover([p for p, _ in job_file.inputs], outdir=outdir, exclude=job_file.excluded)
+        if job_file.builtin:
+            sources = _builtin_sources(outdir, None if job_file.builtin is True else job_file.builtin) + sources
+    elif inputs:
+        sources = discover(inputs, outdir=outdir)
+    else:
+        sources = _builtin_sources(outdir, ["demo"])
+        log.info("no input given: converting the built-in demo MatCap")
+    if not sources:
+        log.warning("no input files found")
+
+    def settings_for(path):
+        if job_file is None:
+            return base, False, None
+        return job_file.settings_for(path, base)
+
+    try:
+        planned = plan_jobs(sources, outdir, settings_for)
+    except ManifestError as exc:
+        click.echo(f"clmatcap: error: {exc}", err=True)
+        click_ctx.exit(2)
+    for job in planned:
+        job.keep_layers = keep_layers
+    if job_file is not None:
+        for rule in job_file.unused_rules([s.path for s in sources]):
+            log.warning("%s:%s: [[file]] path %s matches no input", job_file.path, rule.line,
+                        ", ".join(rule.patterns))
+
+    device = click_ctx.obj["device"]
+    device_label = None
+    if scheduler is None:
+        from .device import find_device
+        found = find_device(device)  # fail here, once, rather than in every worker
+        device_label = f"{found.name.strip()} ({found.platform.name.strip()})"
+
+    def executor_factory(count):
+        return make_executor(jobs=jobs, scheduler=scheduler, device=device, todo=count)
+
+    try:
+        report = run_batch(planned, executor_factory, force=force, progress=False if quiet else None,
+                           window=jobs if scheduler else None, output=outdir,
+                           manifest=job_file.path if job_file else None, device=device_label)
+    except KeyboardInterrupt:  # a second Ctrl-C: no report, but the outputs written are whole
+        click.echo("clmatcap: aborted; rerun the same command to finish the job", err=True)
+        click_ctx.exit(130)
+    if report_path is not None:
+        from .sidecar import write_json_atomic
+        report_path.parent.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(report_path, report)
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+    elif not quiet:
+        click.echo(summary_table(report))
+    totals = report["totals"]
+    if totals["interrupted"]:
+        click_ctx.exit(130)
+    if totals["failed"]:
         click_ctx.exit(1)
+
+
+def _builtin_sources(outdir: Path, names):
+    """clmatcap's generated MatCaps, kept in OUTDIR/.sources so that reruns can skip them."""
+    from .runner import builtin_sources
+    try:
+        return builtin_sources(Path(outdir) / ".sources", names)
+    except ValueError as exc:  # an unknown name in a manifest's `builtin`
+        raise click.UsageError(str(exc)) from exc
+
+
+# -------------------------------------------------------------------- bench
+
+@main.command()
+@click.argument("files", nargs=-1, type=click.Path(path_type=Path, exists=True, dir_okay=False))
+@click.option("--sizes", default="400,800", show_default=True,
+              help="Sizes of the generated MatCaps, comma-separated pixels (ignored with FILES).")
+@click.option("--classes", default=None,
+              help="Generated MatCap classes, comma-separated (default: all of "
+                   "sharp-noisy-8-bit, smooth, pure-diffuse, constant).")
+@click.option("--repeats", type=click.IntRange(1, 1000), default=3, show_default=True,
+              help="Timed runs per MatCap, after one warm-up run; medians are reported.")
+@click.option("--opening", type=click.Choice(["blocks", "reference"]), default="blocks", show_default=True,
+              help="Opening method, as for convert.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of the table.")
+@click.pass_context
+def bench(click_ctx, files, sizes, classes, repeats, opening, as_json):
+    """Time the whole decomposition against the paper's figures.
+
+    Converts generated MatCaps (400² and 800² by default, of every class) or
+    the given FILES end to end (read, separate, estimate, unwarp, inpaint,
+    write) in this warm process, several times each, and prints the median
+    time of every stage beside the paper's 2 s (400²) and 6 s (800²) on a
+    GeForce GTX 555, as paper/ours ratios.
+    """
+    from .bench import CLASSES, bench_table, run_bench
+    from .decompose import Settings
+
+    try:
+        size_list = [int(s) for s in sizes.split(",") if s.strip()]
+    except ValueError:
+        raise click.BadParameter(f"{sizes!r} is not a comma-separated list of pixel sizes",
+                                 param_hint="--sizes") from None
+    if not size_list or any(not 16 <= s <= 8192 for s in size_list):
+        raise click.BadParameter("sizes must be within 16..8192", param_hint="--sizes")
+    class_list = [c.strip() for c in classes.split(",") if c.strip()] if classes else list(CLASSES)
+    unknown = [c for c in class_list if c not in CLASSES]
+    if unknown:
+        raise click.BadParameter(f"unknown class {', '.join(unknown)} (choose from {', '.join(CLASSES)})",
+                                 param_hint="--classes")
+    result = run_bench(_context(click_ctx), files=list(files), sizes=size_list, classes=class_list,
+                       repeats=repeats, settings=Settings(opening=opening))
+    click.echo(json.dumps(result, indent=2) if as_json else bench_table(result))
 
 
 # ----------------------------------------------------------------- estimate
