@@ -782,6 +782,8 @@ def write_exr(
         a = np.clip(a, -_HALF_MAX, _HALF_MAX)
     h, w, c = a.shape
     spec = oiio.ImageSpec(w, h, c, pixel_type)
+    # No DateTime stamp: the same pixels and attributes give the same bytes.
+    spec.attribute("DateTime", "")
     spec.channelnames = tuple(str(n) for n in channels)
     spec.attribute("compression", "zip")
     for name, value in (attributes or {}).items():
