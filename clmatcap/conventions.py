@@ -114,15 +114,21 @@ def mu_of_nu(nu: float) -> float:
     return float(np.clip(1.0 - 0.3 * nu - 1.1 * nu * nu, 0.0, 1.0))
 
 
+def texel_directions(i: np.ndarray, j: np.ndarray, size: int) -> np.ndarray:
+    """Directions of texels (column i, row j) of the 2S × S dual paraboloid map, shape i.shape + (3,)."""
+    i, j = np.broadcast_arrays(np.asarray(i), np.asarray(j))
+    back = i >= size
+    s = (np.where(back, i - size, i) + 0.5) / size * 2.0 - 1.0
+    t = 1.0 - (j + 0.5) / size * 2.0
+    q = s * s + t * t
+    z = np.where(back, -1.0, 1.0) * (1.0 - q)
+    return np.stack([2 * s, 2 * t, z], axis=-1) / (1.0 + q)[..., None]
+
+
 def paraboloid_directions(size: int) -> np.ndarray:
     """Directions of every texel of the 2S × S dual paraboloid map, shape (S, 2S, 3)."""
-    k = (np.arange(size, dtype=np.float64) + 0.5) / size * 2.0 - 1.0
-    s = np.concatenate([k, k])[None, :]
-    t = -k[:, None]
-    s, t = np.broadcast_arrays(s, t)
-    q = s * s + t * t
-    sign = np.where(np.arange(2 * size) < size, 1.0, -1.0)[None, :]
-    return np.stack([2 * s, 2 * t, sign * (1.0 - q)], axis=-1) / (1.0 + q)[..., None]
+    j, i = np.mgrid[0:size, 0:2 * size]
+    return texel_directions(i, j, size)
 
 
 def direction_to_paraboloid(omega: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:

@@ -73,6 +73,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.fft
 import scipy.ndimage as ndi
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -88,6 +89,11 @@ DEFAULT_TOL = 1e-5
 
 #: Tolerances from this one up iterate in float32, tighter ones in float64.
 FLOAT32_TOL = 1e-5
+#: Blind spots with at least this many texels, filling at least DISC_MIN_FILL of
+#: the disc that holds them, are filled in closed form (a sparse solve of that
+#: size takes a second or more).
+DISC_MIN_TEXELS = 20000
+DISC_MIN_FILL = 0.85
 
 @dataclass
 class _System:
@@ -334,6 +340,24 @@ class _AngleTable:
         return self.table[k0] * (1.0 - frac) + self.table[(k0 + 1) % self.bins] * frac
 
 
+def _boundary_table(image: np.ndarray, unknown: np.ndarray, centre: tuple[float, float] | None):
+    """Known 4-neighbours of Ω, polar axes about the centre, and the angular table of their colours and radii."""
+    h, w = unknown.shape
+    boundary = ~unknown & ndi.binary_dilation(unknown)     # known 4-neighbours of Ω
+    if not boundary.any():
+        raise ValueError("radial_guidance: the unknown region has no known neighbour")
+    # Polar coordinates about the centre, +x right, +y up (texel centres at +.5).
+    cx, cy = (w / 2.0, h / 2.0) if centre is None else centre
+    col = np.arange(w) + 0.5 - cx
+    row = cy - (np.arange(h) + 0.5)
+    bj, bi = np.nonzero(boundary)
+    b_rho = np.hypot(col[bi], row[bj])
+    bins = max(8, int(np.ceil(np.pi * float(np.median(b_rho)))))   # ~ one bin per 2 texels of perimeter
+    table = _AngleTable(np.arctan2(row[bj], col[bi]),
+                        np.concatenate([image[bj, bi], b_rho[:, None]], axis=1), bins)
+    return boundary, col, row, table
+
+
 def radial_guidance(image: np.ndarray, unknown_mask: np.ndarray, *,
                     centre: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The radial guiding field for a blind spot (module docstring, steps 1-3).
@@ -368,18 +392,7 @@ def radial_guidance(image: np.ndarray, unknown_mask: np.ndarray, *,
     initial = image.copy()
     if not unknown.any():
         return gx, gy, initial
-    boundary = ~unknown & ndi.binary_dilation(unknown)     # known 4-neighbours of Ω
-    if not boundary.any():
-        raise ValueError("radial_guidance: the unknown region has no known neighbour")
-    # Polar coordinates about the centre, +x right, +y up (texel centres at +.5).
-    cx, cy = (w / 2.0, h / 2.0) if centre is None else centre
-    col = np.arange(w) + 0.5 - cx
-    row = cy - (np.arange(h) + 0.5)
-    bj, bi = np.nonzero(boundary)
-    b_rho = np.hypot(col[bi], row[bj])
-    bins = max(8, int(np.ceil(np.pi * float(np.median(b_rho)))))   # ~ one bin per 2 texels of perimeter
-    table = _AngleTable(np.arctan2(row[bj], col[bi]),
-                        np.concatenate([image[bj, bi], b_rho[:, None]], axis=1), bins)
+    boundary, col, row, table = _boundary_table(image, unknown, centre)
 
     # Work in the bounding box of Ω and its boundary.
     rows, cols = np.nonzero(boundary.any(axis=1))[0], np.nonzero(boundary.any(axis=0))[0]
@@ -411,6 +424,50 @@ def radial_guidance(image: np.ndarray, unknown_mask: np.ndarray, *,
     return gx, gy, initial
 
 
+def _mode_profiles(k: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """P_k(x): how the angular harmonic k of the boundary colours decays toward the centre.
+
+    The solution of the radially guided Poisson problem on a disc of radius R
+    (module docstring): P_0 = 1, P_2 = x²(1 - ln x), otherwise
+    (k²x² - 4x^k)/(k² - 4), with x = ρ/R; shape (len(x), len(k)).
+    """
+    x = np.clip(np.asarray(x, np.float64), 0.0, 1.0)[:, None]
+    k = np.asarray(k, np.float64)[None, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        general = (k * k * x * x - 4.0 * x ** k) / (k * k - 4.0)
+        two = x * x * (1.0 - np.log(np.where(x > 0, x, 1.0)))
+    return np.where(k == 0, 1.0, np.where(k == 2, two, general))
+
+
+def disc_fill(table: "_AngleTable", radius: float, x: np.ndarray, y: np.ndarray, channels: int) -> np.ndarray:
+    """The radially guided fill of a disc in closed form, at points (x, y) about its centre.
+
+    The boundary colours (an angular table) are split into harmonics by an
+    FFT; each decays toward the centre by its profile P_k (:func:`_mode_profiles`),
+    evaluated on a polar grid and sampled bilinearly: O(S² + S·M log M)
+    instead of a sparse solve, for the large blind spots of small µ.
+    """
+    bins = table.bins
+    modes = scipy.fft.rfft(table.table[:, :channels], axis=0) / bins       # (bins//2 + 1, C)
+    angles = scipy.fft.next_fast_len(bins)       # the polar grid may be finer than the table
+    n_r = max(2, int(np.ceil(radius)) + 2)
+    profiles = _mode_profiles(np.arange(modes.shape[0]), np.linspace(0.0, 1.0, n_r))
+    polar = scipy.fft.irfft(profiles[:, :, None] * modes[None], n=angles, axis=1) * angles
+    polar = np.concatenate([polar, polar[:, :1]], axis=1).astype(np.float32)   # periodic in angle
+    rho = np.clip(np.hypot(x, y) / radius, 0.0, 1.0) * (n_r - 1)
+    # table bin k is centred at angle (k + .5) 2π/bins - π
+    u = (((np.arctan2(y, x) + np.pi) / (2 * np.pi) - 0.5 / bins) % 1.0) * angles
+    r0 = np.minimum(rho.astype(np.int64), n_r - 2)
+    u0 = np.minimum(u.astype(np.int64), angles - 1)
+    ar = (rho - r0).astype(np.float32)[:, None]
+    au = (u - u0).astype(np.float32)[:, None]
+    flat = polar.reshape(-1, channels)
+    base = r0 * (angles + 1) + u0
+    out = ((1 - ar) * ((1 - au) * flat[base] + au * flat[base + 1])
+           + ar * ((1 - au) * flat[base + angles + 1] + au * flat[base + angles + 2]))
+    return out
+
+
 def _sample_half(half: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear samples of an (S, S, C) image at continuous coordinates (centres at +.5), clamped."""
     h, w = half.shape[:2]
@@ -424,8 +481,18 @@ def _sample_half(half: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
             + (1 - ax) * ay * half[j1, i0] + ax * ay * half[j1, i1])
 
 
+def _is_large_disc(unknown: np.ndarray, centre: tuple[float, float]) -> bool:
+    """A blind spot big enough to be worth the closed form, and shaped like the disc it assumes."""
+    count = int(unknown.sum())
+    if count < DISC_MIN_TEXELS:
+        return False
+    uj, ui = np.nonzero(unknown)
+    reach = np.hypot(ui + 0.5 - centre[0], centre[1] - (uj + 0.5)).max()
+    return count >= DISC_MIN_FILL * np.pi * reach ** 2
+
+
 def inpaint_blind_spot(pmap: np.ndarray, known: np.ndarray, *, size: int,
-                       tol: float = DEFAULT_TOL) -> np.ndarray:
+                       tol: float = DEFAULT_TOL, method: str = "auto") -> np.ndarray:
     """Fill the unknown texels of a dual paraboloid map (paper §4.2, Fig. 9 right).
 
     Parameters
@@ -438,6 +505,11 @@ def inpaint_blind_spot(pmap: np.ndarray, known: np.ndarray, *, size: int,
         S.
     tol : float
         Relative residual at which the Poisson solve stops (:func:`poisson_fill`).
+    method : {"auto", "disc", "poisson"}
+        ``poisson``: the discrete solve.  ``disc``: the same problem's
+        closed-form solution on a disc (:func:`disc_fill`), which the large
+        blind spots of small µ are (a cap z < -sin(µπ/2) around -z); ``auto``
+        takes it for discs of at least ``DISC_MIN_TEXELS`` texels.
 
     Returns
     -------
@@ -470,17 +542,27 @@ def inpaint_blind_spot(pmap: np.ndarray, known: np.ndarray, *, size: int,
         unknown = back_unknown[ys, xs]
         box = result[ys, size + xs.start:size + xs.stop]          # a view into result
         back = box.astype(np.float64)
-        gx, gy, initial = radial_guidance(back, unknown,
-                                          centre=(size / 2.0 - xs.start, size / 2.0 - ys.start))
-        filled = poisson_fill(back, unknown, gx, gy, initial=initial, tol=tol)
+        centre = (size / 2.0 - xs.start, size / 2.0 - ys.start)
+        if method == "auto":
+            method = "disc" if _is_large_disc(unknown, centre) else "poisson"
+        if method == "disc":
+            boundary, col, row, table = _boundary_table(back, unknown, centre)
+            radius = float(np.median(table.table[:, 3]))
+            uj, ui = np.nonzero(unknown)
+            values = disc_fill(table, radius, col[ui], row[uj], 3)
+        elif method == "poisson":
+            gx, gy, initial = radial_guidance(back, unknown, centre=centre)
+            values = poisson_fill(back, unknown, gx, gy, initial=initial, tol=tol)[unknown]
+        else:
+            raise ValueError(f"inpaint method must be auto, disc or poisson, got {method!r}")
         ring = back[~unknown & ndi.binary_dilation(unknown)]
-        box[unknown] = np.clip(filled[unknown], ring.min(axis=0), ring.max(axis=0))
+        box[unknown] = np.clip(values, ring.min(axis=0), ring.max(axis=0))
     front_unknown = ~known[:, :size]
     if front_unknown.any():
         # The texel's direction, projected onto the back paraboloid whatever its sign of z
         # (in practice z < 0: guard-band corners in the blind spot, rim misses at its edge).
         j, i = np.nonzero(front_unknown)
-        omega = conventions.paraboloid_directions(size)[j, i]
+        omega = conventions.texel_directions(i, j, size)
         denom = np.maximum(1.0 - omega[:, 2], 1e-12)
         bs, bt = omega[:, 0] / denom, omega[:, 1] / denom
         result[j, i] = _sample_half(result[:, size:], (bs + 1.0) * 0.5 * size,

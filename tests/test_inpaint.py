@@ -245,3 +245,30 @@ def test_convergence_on_a_512_map(ctx, record_property):
     record_property("poisson_solve_512_s", round(solve_s, 3))
     record_property("inpaint_512_s", round(total_s, 3))
     log.info("S=512, mu=0: solve %.3f s, inpaint (uncached) %.3f s", solve_s, total_s)
+
+
+def test_closed_form_disc_fill_agrees_with_the_poisson_solve(ctx):
+    """The large blind spots of small µ are filled in closed form: same problem, same answer."""
+    from clmatcap.synth import demo_components
+    demo = demo_components(160)
+    for mu in (0.0, 0.4):
+        pmap, known = unwarp_to_paraboloid(ctx, demo["low"] / 0.5, demo["disk"], mu=mu, size=160)
+        disc = inpaint_blind_spot(pmap, known, size=160, method="disc")
+        poisson = inpaint_blind_spot(pmap, known, size=160, method="poisson")
+        span = float(poisson[~known].max() - poisson[~known].min())
+        diff = np.abs(disc - poisson)[~known]
+        assert diff.mean() < 2e-3 * span and diff.max() < 0.05 * span, (mu, diff.mean(), diff.max(), span)
+        np.testing.assert_array_equal(disc[known], pmap[known])
+
+
+def test_auto_takes_the_closed_form_for_large_discs(monkeypatch):
+    size = 180                                    # µ = 0: the whole back disc, ~25k texels
+    directions = conventions.paraboloid_directions(size)
+    known = directions[..., 2] >= 0
+    pmap = np.where(known[..., None], 0.5 + 0.25 * directions, 0.0).astype(np.float32)
+    calls = []
+    monkeypatch.setattr(inpaint, "poisson_fill", lambda *a, **k: calls.append(1))
+    filled = inpaint.inpaint_blind_spot(pmap, known, size=size)
+    assert not calls and np.isfinite(filled).all()
+    # the fill of a linear function of the direction stays within its boundary range
+    assert filled[~known].min() >= 0.25 - 1e-6 and filled[~known].max() <= 0.75 + 1e-6
