@@ -24,6 +24,7 @@ free guard band that keeps bilinear lookups seamless.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,18 +63,23 @@ def disk_uv(disk: Disk) -> tuple[np.ndarray, np.ndarray]:
 
 
 def disk_mask(disk: Disk) -> np.ndarray:
-    """True on the pixels that belong to the disk."""
-    u, v = disk_uv(disk)
-    return u * u + v * v < 1.0
+    """True on the pixels that belong to the disk (read-only, cached per disk)."""
+    return disk_normals(disk)[1]
 
 
+@functools.lru_cache(maxsize=8)
 def disk_normals(disk: Disk) -> tuple[np.ndarray, np.ndarray]:
-    """Normals (height, width, 3) float64 and the disk mask; normals are 0 outside."""
+    """Normals (height, width, 3) float64 and the disk mask; normals are 0 outside.
+
+    Cached per disk (every stage asks for them) and returned read-only.
+    """
     u, v = disk_uv(disk)
     rho2 = u * u + v * v
     mask = rho2 < 1.0
     z = np.sqrt(np.clip(1.0 - rho2, 0.0, None))
     n = np.stack([u, v, z], axis=-1) * mask[..., None]
+    n.flags.writeable = False
+    mask.flags.writeable = False
     return n, mask
 
 
