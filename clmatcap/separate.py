@@ -44,6 +44,9 @@ SUPER = 4               # blocks per super-block side
 CONE_SLACK = 2e-3
 REFERENCE_LOCAL = 64
 TILE_LOCAL = 8
+# Room for the surviving-block lists (an int per entry); a block that keeps
+# more is handled by a second pass with a larger slab.
+CANDIDATE_SLAB_BYTES = 128 << 20
 
 
 @dataclass(frozen=True)
@@ -174,7 +177,7 @@ class Morphology:
                 "pnz": self._buffer(padded_n[2]),
                 "cone": self._buffer(geo.cone), "cone_cs": self._buffer(geo.cone_cs),
                 "scone": self._buffer(geo.scone), "scone_cs": self._buffer(geo.scone_cs),
-                "sstart": self._buffer(geo.sstart),
+                "sstart": self._buffer(geo.sstart), "count": self._buffer(geo.count),
             }
             self._geometry_key = geo
         return self._buffers
@@ -186,12 +189,15 @@ class Morphology:
         values = np.ascontiguousarray(values, dtype=np.float32)
         if method == "reference":
             return self._reference(op, values, geo)
-        if op == "dilate":
-            return self._dilate_blocks(values, geo)
-        # erode(v) = 1 / D(1 / v): see dilate_blocks in kernels/morphology.cl.
-        with np.errstate(divide="ignore", over="ignore"):
-            dilated = self._dilate_blocks(np.float32(1.0) / values, geo)
-            return (np.float32(1.0) / dilated).astype(np.float32)
+        w = self._upload_padded(values, geo)
+        out = self._erode(w, geo) if op == "erode" else self._dilate(w, geo)
+        return self._download_compact(out, geo)
+
+    def opening(self, values: np.ndarray, geo: DiskGeometry) -> tuple[np.ndarray, np.ndarray]:
+        """(eroded, opened) of compact values by the block method, kept on the device in between."""
+        eroded = self._erode(self._upload_padded(values, geo), geo)
+        opened = self._dilate(eroded, geo)
+        return self._download_compact(eroded, geo), self._download_compact(opened, geo)
 
     def _reference(self, op: str, values: np.ndarray, geo: DiskGeometry) -> np.ndarray:
         buffers = self._geometry(geo)
@@ -203,63 +209,64 @@ class Morphology:
         cl.enqueue_copy(self.queue, out, out_buf)
         return out
 
-    def _dilate_blocks(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
-        """max_q w_q (n_p·n_q) by branch and bound; w ≥ 0, +inf allowed."""
-        buffers = self._geometry(geo)
-        ext_buf, offset_buf, cand_buf = self._candidates(w, geo, buffers)
-        padded = geo.padded(w)
-        out = np.empty_like(padded)
-        out_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        self.kernels["dilate"]["dilate_blocks"](
-            self.queue, (round_up(geo.nblocks, TILE_LOCAL),), (TILE_LOCAL,),
-            np.int32(padded.shape[1]), np.int32(geo.nblocks),
-            buffers["pnx"], buffers["pny"], buffers["pnz"], self._buffer(padded),
-            buffers["cone"], buffers["cone_cs"], ext_buf, offset_buf, cand_buf, out_buf)
-        cl.enqueue_copy(self.queue, out, out_buf)
+    # -- block method: values live on the device in the padded layout ------
+
+    def _upload_padded(self, values: np.ndarray, geo: DiskGeometry) -> cl.Buffer:
+        return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
+                         hostbuf=geo.padded(values))
+
+    def _download_compact(self, buf: cl.Buffer, geo: DiskGeometry) -> np.ndarray:
+        out = np.empty((3, geo.nblocks * SLOTS), dtype=np.float32)
+        cl.enqueue_copy(self.queue, out, buf)
         return np.ascontiguousarray(out[:, geo.padded_index])
 
-    def _candidates(self, w, geo, buffers):
-        """Block statistics on the host; bounds and surviving blocks on the device."""
-        nblocks, nsupers = geo.nblocks, geo.nsupers
-        block_of = np.repeat(np.arange(nblocks), geo.count)
-        padded = np.full((3, nblocks, SLOTS), -np.inf, dtype=np.float32)
-        padded[:, block_of, geo.slot] = w
-        arg = np.argmax(padded, axis=2)                                   # (3, K)
-        ext = np.take_along_axis(padded, arg[..., None], axis=2)[..., 0]
-        padded[:, block_of, geo.slot] = -w
-        own = -padded.max(axis=2)                                         # block minima
-        ext_n = np.zeros((3, nblocks, 4), dtype=np.float32)
-        ext_n[..., :3] = geo.normals[:, geo.start[:-1][None, :] + arg].transpose(1, 2, 0)
-        # Super-block maxima, the block holding each, and its extreme normal.
-        sfirst = geo.sstart[:-1]
-        block_super = np.repeat(np.arange(nsupers), np.diff(geo.sstart))
-        sext = np.maximum.reduceat(ext, sfirst, axis=1)
-        is_max = ext == sext[:, block_super]
-        candidates = np.where(is_max, np.arange(nblocks)[None, :], nblocks)
-        sbest = np.minimum.reduceat(candidates, sfirst, axis=1).astype(np.int32)
-        sext_n = np.take_along_axis(ext_n, sbest[..., None].astype(np.int64), axis=1)
-        ext_buf = self._buffer(ext.astype(np.float32))
-        args = [np.int32(nblocks), np.int32(nsupers), None,
-                buffers["cone"], buffers["cone_cs"], ext_buf, self._buffer(ext_n),
-                self._buffer(own.astype(np.float32)),
-                buffers["scone"], buffers["scone_cs"], self._buffer(sext.astype(np.float32)),
-                self._buffer(sext_n), self._buffer(sbest), buffers["sstart"]]
-        kernel = self.kernels["dilate"]["block_candidates"]
-        local = 16
+    def _new(self, floats: int) -> cl.Buffer:
+        return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * floats)
+
+    def _reciprocal(self, buf: cl.Buffer, geo: DiskGeometry) -> cl.Buffer:
+        n = geo.nblocks * SLOTS
+        out = self._new(3 * n)
+        self.kernels["dilate"]["reciprocal"](self.queue, (round_up(n, 64),), (64,), np.int32(n),
+                                             self._geometry(geo)["pnz"], buf, out)
+        return out
+
+    def _erode(self, v: cl.Buffer, geo: DiskGeometry) -> cl.Buffer:
+        """erode(v) = 1 / D(1 / v): see dilate_blocks in kernels/morphology.cl."""
+        return self._reciprocal(self._dilate(self._reciprocal(v, geo), geo), geo)
+
+    def _dilate(self, w: cl.Buffer, geo: DiskGeometry) -> cl.Buffer:
+        """D(w)(p) = max_q w_q (n_p·n_q) by branch and bound, w ≥ 0 (+inf allowed), padded layout."""
+        buffers = self._geometry(geo)
+        kernels = self.kernels["dilate"]
+        nblocks, nsupers, n = geo.nblocks, geo.nsupers, geo.nblocks * SLOTS
+        ext, own, ext_n = self._new(3 * nblocks), self._new(3 * nblocks), self._new(12 * nblocks)
+        kernels["block_stats"](self.queue, (round_up(nblocks, 16),), (16,), np.int32(nblocks), np.int32(n),
+                               buffers["count"], buffers["pnx"], buffers["pny"], buffers["pnz"], w,
+                               ext, ext_n, own)
+        sext, sext_n, sbest = self._new(3 * nsupers), self._new(12 * nsupers), self._new(3 * nsupers)
+        kernels["super_stats"](self.queue, (round_up(nsupers, 16),), (16,), np.int32(nsupers),
+                               np.int32(nblocks), buffers["sstart"], ext, ext_n, sext, sext_n, sbest)
         count = np.empty(nblocks, dtype=np.int32)
-        count_buf = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, count.nbytes)
-        args[2] = np.int32(0)
-        kernel(self.queue, (round_up(nblocks, local),), (local,), *args, count_buf, count_buf, count_buf)
-        cl.enqueue_copy(self.queue, count, count_buf)
-        offset = np.zeros(nblocks + 1, dtype=np.int32)
-        np.cumsum(count, out=offset[1:])
-        offset_buf = self._buffer(offset)
-        cand_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, max(int(offset[-1]), 1) * 4)
-        args[2] = np.int32(1)
-        kernel(self.queue, (round_up(nblocks, local),), (local,), *args, count_buf, offset_buf, cand_buf)
-        self.last_candidate_fraction = float(offset[-1]) / float(nblocks) ** 2
+        count_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, count.nbytes)
+        cap = min(nblocks, max(64, CANDIDATE_SLAB_BYTES // (4 * nblocks)))
+        while True:
+            candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * nblocks * cap)
+            kernels["block_candidates"](
+                self.queue, (round_up(nblocks, 16),), (16,), np.int32(nblocks), np.int32(nsupers), np.int32(cap),
+                buffers["cone"], buffers["cone_cs"], ext, ext_n, own, buffers["scone"], buffers["scone_cs"],
+                sext, sext_n, sbest, buffers["sstart"], count_buf, candidates)
+            cl.enqueue_copy(self.queue, count, count_buf)
+            if count.max() <= cap:
+                break
+            cap = int(count.max())          # rare: some block keeps more candidates than the slab holds
+        self.last_candidate_fraction = float(count.sum()) / float(nblocks) ** 2
         log.debug("%.2f%% of block pairs survive the bounds", 100 * self.last_candidate_fraction)
-        return ext_buf, offset_buf, cand_buf
+        out = self._new(3 * n)
+        kernels["dilate_blocks"](self.queue, (round_up(nblocks, TILE_LOCAL),), (TILE_LOCAL,),
+                                 np.int32(n), np.int32(nblocks), buffers["pnx"], buffers["pny"], buffers["pnz"],
+                                 w, buffers["cone"], buffers["cone_cs"], ext, np.int32(cap), count_buf,
+                                 candidates, out)
+        return out
 
 
 @functools.lru_cache(maxsize=None)
@@ -276,15 +283,6 @@ class Separation:
     eroded: np.ndarray
     method: str
     timings_s: dict
-
-
-def opening_compact(ctx: cl.Context, values: np.ndarray, geo: DiskGeometry, *,
-                    method: str = "blocks") -> tuple[np.ndarray, np.ndarray]:
-    """Erosion and opening of compact values (3, m); returns (eroded, opened)."""
-    morph = _morphology(ctx)
-    eroded = morph.apply("erode", values, geo, method=method)
-    opened = morph.apply("dilate", eroded, geo, method=method)
-    return eroded, opened
 
 
 def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blocks") -> Separation:
@@ -315,12 +313,14 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     values = np.ascontiguousarray(clamped[geo.rows, geo.cols].T)
     t1 = time.perf_counter()
     morph = _morphology(ctx)
-    eroded_c = morph.apply("erode", values, geo, method=method)
-    t2 = time.perf_counter()
-    low_c = morph.apply("dilate", eroded_c, geo, method=method)
+    if method == "blocks":
+        eroded_c, low_c = morph.opening(values, geo)
+    else:
+        eroded_c = morph.apply("erode", values, geo, method=method)
+        low_c = morph.apply("dilate", eroded_c, geo, method=method)
+    t2 = t3 = time.perf_counter()
     # Float rounding of v·(n·n) may push the opening a hair above the input.
     low_c = np.minimum(low_c, values)
-    t3 = time.perf_counter()
     low = np.zeros_like(clamped)
     eroded = np.zeros_like(clamped)
     low[geo.rows, geo.cols] = low_c.T
@@ -329,5 +329,5 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     mask[geo.rows, geo.cols] = True
     high = np.where(mask[..., None], clamped - low, 0.0).astype(np.float32)
     t4 = time.perf_counter()
-    timings = {"erode": t2 - t1, "dilate": t3 - t2, "layout": (t1 - t0) + (t4 - t3)}
+    timings = {"opening": t2 - t1, "layout": (t1 - t0) + (t4 - t3)}
     return Separation(low=low, high=high, eroded=eroded, method=method, timings_s=timings)

@@ -14,15 +14,16 @@
  *
  * Two ways to evaluate the same definition:
  *  - morph_reference: one work item per query pixel, all m pixels: O(m^2).
- *  - block_bounds / block_candidates / morph_blocks: exact branch and bound
- *    over square blocks of pixels.  Each block has a cone (centre c, angle
- *    beta) bounding its normals and per-channel extreme values, so for a
- *    query block T and a source block N the value any pair can reach is
- *    bounded by the extreme value and the smallest possible angle between
- *    the cones.  A bound every pixel of T is sure to reach (the extreme pixel
- *    of some block, at the largest angle it can be from T) prunes the blocks
- *    that cannot beat it; the survivors are evaluated exactly, by the same
- *    arithmetic as the reference, so both give the same floats.
+ *  - block_stats / super_stats / block_candidates / dilate_blocks: exact
+ *    branch and bound over 8 x 8 blocks of pixels (and 4 x 4 super-blocks of
+ *    blocks).  Each block has a cone (centre c, angle beta) bounding its
+ *    normals and per-channel extreme values, so for a query block T and a
+ *    source block N the value any pair can reach is bounded by the extreme
+ *    value and the smallest possible angle between the cones.  A bound every
+ *    pixel of T is sure to reach (the extreme pixel of some block, at the
+ *    largest angle it can be from T) prunes the blocks that cannot beat it;
+ *    the survivors are evaluated exactly, by the same products as the
+ *    reference, so both agree to float rounding.
  */
 #include "common.h"
 
@@ -115,19 +116,18 @@ inline int may_beat(float e, float cc, float b)
 /* One work item per query block T: the bound b_c that all its pixels reach
  * (and the block k_c that gives it), then the source blocks that may beat
  * it, found by descending from the super-blocks; the bound tightens as the
- * descent meets blocks whose extreme pixel every pixel of T reaches.  With
- * write == 0 it counts them into count[T]; with write == 1 it lists them
- * from offset[T] on, T and the final k_c first, so that the evaluation starts
- * from a good bound.  Both passes make the same decisions. */
-__kernel void block_candidates(const int nblocks, const int nsupers, const int write,
+ * descent meets blocks whose extreme pixel every pixel of T reaches.  They
+ * are listed in T's slab candidates[T * cap ...], T and the final k_c first
+ * so that the evaluation starts from a good bound; count[T] says how many
+ * there are, even past cap (the caller then runs it again with a larger cap). */
+__kernel void block_candidates(const int nblocks, const int nsupers, const int cap,
                                __global const float4 *cone, __global const float2 *cone_cs,
                                __global const float *ext, __global const float4 *ext_n,
                                __global const float *own,
                                __global const float4 *scone, __global const float2 *scone_cs,
                                __global const float *sext, __global const float4 *sext_n,
                                __global const int *sbest, __global const int *sstart,
-                               __global int *count, __global const int *offset,
-                               __global int *candidates)
+                               __global int *count, __global int *candidates)
 {
     const int t = get_global_id(0);
     if (t >= nblocks) return;
@@ -143,14 +143,14 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int w
         if (r1 > b1) { b1 = r1; k1 = sbest[nsupers + s]; }
         if (r2 > b2) { b2 = r2; k2 = sbest[2 * nsupers + s]; }
     }
-    const int base = write ? offset[t] : 0;
+    const int base = t * cap, limit = base + cap;
     int n = base;
     /* the seeds come first, without repeats */
     const int seed[4] = {t, k0, k1, k2};
     for (int i = 0; i < 4; ++i) {
         int seen = 0;
         for (int j = 0; j < i; ++j) seen |= seed[j] == seed[i];
-        if (!seen) { if (write) candidates[n] = seed[i]; ++n; }
+        if (!seen) { if (n < limit) candidates[n] = seed[i]; ++n; }
     }
     const int nseeds = n - base;
     int p0 = -1, p1 = -1, p2 = -1;   /* list positions of better blocks met in the descent */
@@ -165,7 +165,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int w
             if (!(may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
                   || may_beat(ext[2 * nblocks + k], cc, b2)))
                 continue;
-            if (write) candidates[n] = k;
+            if (n < limit) candidates[n] = k;
             ++n;
             /* a kept block may raise the bound every pixel of T reaches */
             const float r0 = reachable(ext[k], cos_farthest(CONE_DOT(ct, ext_n[k]), cst.x, cst.y));
@@ -176,7 +176,8 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int w
             if (r2 > b2) { b2 = r2; p2 = n - 1; }
         }
     }
-    if (!write) { count[t] = n; return; }
+    count[t] = n - base;
+    if (n > limit) return;
     /* move the blocks that gave the final bounds right after the seeds */
     int pos[3] = {p0, p1, p2};
     int front = base + nseeds;
@@ -246,15 +247,15 @@ __kernel void dilate_blocks(const int n, const int nblocks,
                             __global const float *nx, __global const float *ny,
                             __global const float *nz, __global const float *w,
                             __global const float4 *cone, __global const float2 *cone_cs,
-                            __global const float *ext,
-                            __global const int *offset, __global const int *candidates,
+                            __global const float *ext, const int cap,
+                            __global const int *count, __global const int *candidates,
                             __global float *out)
 {
     const int t = get_global_id(0);
     if (t >= nblocks) return;
     LANES_DECL(0) LANES_DECL(1) LANES_DECL(2) LANES_DECL(3)
-    const int c_end = offset[t + 1];
-    for (int c = offset[t]; c < c_end; ++c) {
+    const int c_end = t * cap + count[t];
+    for (int c = t * cap; c < c_end; ++c) {
         const int k = candidates[c];
         const float4 ck = cone[k];
         const float2 csk = cone_cs[k];
@@ -269,4 +270,63 @@ __kernel void dilate_blocks(const int n, const int nblocks,
         }
     }
     LANES_STORE(0) LANES_STORE(1) LANES_STORE(2) LANES_STORE(3)
+}
+
+/* One work item per block k: per channel the largest value (ext), the normal
+ * of the pixel holding it (ext_n, first in slot order on ties) and the
+ * smallest (own), over the block's count[k] pixels of the padded layout. */
+__kernel void block_stats(const int nblocks, const int n, __global const int *count,
+                          __global const float *nx, __global const float *ny,
+                          __global const float *nz, __global const float *w,
+                          __global float *ext, __global float4 *ext_n, __global float *own)
+{
+    const int k = get_global_id(0);
+    if (k >= nblocks) return;
+    const int first = k * SLOTS, last = first + count[k];
+    for (int c = 0; c < 3; ++c) {
+        const __global float *wc = w + c * n;
+        float hi = -INF_F, lo = INF_F;
+        int arg = first;
+        for (int q = first; q < last; ++q) {
+            const float x = wc[q];
+            if (x > hi) { hi = x; arg = q; }
+            lo = x < lo ? x : lo;
+        }
+        ext[c * nblocks + k] = hi;
+        own[c * nblocks + k] = lo;
+        ext_n[c * nblocks + k] = (float4)(nx[arg], ny[arg], nz[arg], 0.0f);
+    }
+}
+
+/* One work item per super-block s: the largest block maximum per channel,
+ * the block holding it (first on ties) and that block's extreme normal. */
+__kernel void super_stats(const int nsupers, const int nblocks, __global const int *sstart,
+                          __global const float *ext, __global const float4 *ext_n,
+                          __global float *sext, __global float4 *sext_n, __global int *sbest)
+{
+    const int s = get_global_id(0);
+    if (s >= nsupers) return;
+    for (int c = 0; c < 3; ++c) {
+        float hi = -INF_F;
+        int arg = sstart[s];
+        for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
+            const float x = ext[c * nblocks + k];
+            if (x > hi) { hi = x; arg = k; }
+        }
+        sext[c * nsupers + s] = hi;
+        sbest[c * nsupers + s] = arg;
+        sext_n[c * nsupers + s] = ext_n[c * nblocks + arg];
+    }
+}
+
+/* w -> 1 / w on disk pixels (nz > 0), padding stays 0: the erosion as a
+ * dilation of reciprocals and back (see dilate_blocks). */
+__kernel void reciprocal(const int n, __global const float *nz, __global const float *w,
+                         __global float *out)
+{
+    const int i = get_global_id(0);
+    if (i >= n) return;
+    const float z = nz[i];
+    for (int c = 0; c < 3; ++c)
+        out[c * n + i] = z > 0.0f ? 1.0f / w[c * n + i] : 0.0f;
 }
