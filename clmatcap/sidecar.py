@@ -1,8 +1,9 @@
 """The JSON sidecar that goes with each EXR pair, and its schema.
 
-The schema (``clmatcap/schemas/decomposition-1.schema.json``, JSON Schema
-draft 2020-12) is part of the package; :func:`schema` loads it and tests
-validate every sidecar against it.
+The schemas (``clmatcap/schemas/decomposition-1.schema.json`` for sidecars,
+``report-1.schema.json`` for batch reports; JSON Schema draft 2020-12) are
+part of the package; :func:`schema` and :func:`report_schema` load them, and
+the tests validate every sidecar and report against them.
 """
 
 from __future__ import annotations
@@ -15,12 +16,18 @@ from pathlib import Path
 
 SCHEMA_ID = "clmatcap.decomposition/1"
 SCHEMA_FILE = "decomposition-1.schema.json"
+REPORT_SCHEMA_FILE = "report-1.schema.json"
 
 
-def schema() -> dict:
-    """The sidecar's JSON Schema, as a dict."""
-    text = (resources.files("clmatcap") / "schemas" / SCHEMA_FILE).read_text(encoding="utf-8")
+def schema(name: str = SCHEMA_FILE) -> dict:
+    """A JSON Schema of the package (default: the sidecar's), as a dict."""
+    text = (resources.files("clmatcap") / "schemas" / name).read_text(encoding="utf-8")
     return json.loads(text)
+
+
+def report_schema() -> dict:
+    """The JSON Schema of ``clmatcap convert --report`` files."""
+    return schema(REPORT_SCHEMA_FILE)
 
 
 def write_json_atomic(path: str | os.PathLike, data: dict) -> None:

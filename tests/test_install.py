@@ -34,5 +34,5 @@ def test_non_editable_install_ships_kernels_and_schema():
     assert kernel_dir() == package / "kernels"
     files = {str(f) for f in metadata.distribution("clmatcap").files or []}
     for name in ("kernels/common.h", "kernels/morphology.cl", "kernels/signature.cl", "kernels/paraboloid.cl",
-                 "schemas/decomposition-1.schema.json"):
+                 "schemas/decomposition-1.schema.json", "schemas/report-1.schema.json"):
         assert f"clmatcap/{name}" in files, name

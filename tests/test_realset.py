@@ -17,7 +17,7 @@ from clmatcap.cli import main
 from clmatcap.conventions import disk_mask
 from clmatcap.images import read_exr, read_matcap
 from clmatcap.separate import separate
-from clmatcap.sidecar import schema
+from clmatcap.sidecar import report_schema, schema
 
 pytestmark = pytest.mark.realset
 
@@ -38,6 +38,7 @@ def test_every_real_matcap_converts(real_matcaps, converted):
     inputs = sorted(p for p in real_matcaps.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     assert len(inputs) == 46
     assert result.exit_code == 0, result.output
+    jsonschema.validate(report, report_schema())
     failed = [f for f in report["files"] if f["status"] != "converted"]
     assert not failed, failed
     validator = jsonschema.Draft202012Validator(schema())

@@ -24,7 +24,7 @@ from clmatcap.conventions import Disk, disk_normals
 from clmatcap.images import read_exr, srgb_encode, write_image
 from clmatcap.runner import (Job, Progress, ProcessExecutor, discover, image_extensions,
                              is_image_name, plan_jobs, remove_stale_temporaries, run_jobs, summary_table)
-from clmatcap.sidecar import schema
+from clmatcap.sidecar import report_schema, schema
 
 SIZE = 16  # paraboloid half size for the conversions here: small, the maps are not what is tested
 
@@ -184,6 +184,7 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
     result = convert(tmp_path / "in", "-o", out, "--size", SIZE, "--jobs", 2, "--report", report_path)
     assert result.exit_code == 1, result.output
     report = json.loads(report_path.read_text())
+    jsonschema.validate(report, report_schema())
     status = {Path(f["source"]).name: f for f in report["files"]}
     assert set(status) == set(expected)            # README.txt is not an input
     for name, good in expected.items():
@@ -216,6 +217,7 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
 
     again = convert(tmp_path / "in", "-o", out, "--size", SIZE, "--json")
     assert again.exit_code == 1
+    jsonschema.validate(json.loads(again.stdout), report_schema())
     totals = json.loads(again.stdout)["totals"]
     assert (totals["converted"], totals["skipped"], totals["failed"]) == (0, 5, 3)
 
@@ -322,6 +324,7 @@ def test_sigint_finishes_files_in_flight_reports_and_exits_130(tmp_path):
     assert proc.returncode == 130, stderr.decode()
     assert b"interrupted" in stderr
     report = json.loads(report_path.read_text())
+    jsonschema.validate(report, report_schema())
     statuses = [f["status"] for f in report["files"]]
     assert report["totals"]["interrupted"] is True
     assert "failed" not in statuses and statuses.count("not_started") >= 1 and statuses.count("converted") >= 1
