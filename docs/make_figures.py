@@ -2,6 +2,8 @@
 
     python docs/make_figures.py            # writes docs/images/*.png
 
+Also the variance signatures of the built-in demo's high component.
+
 Each row: the input MatCap, its low- and high-frequency components (MatCap
 space), and their white-balanced dual paraboloid maps (front | back), all
 shown in sRGB, clipped to [0, 1].
@@ -52,6 +54,12 @@ def main() -> int:
         write_image(HERE / "images" / f"decomposition_{Path(name).stem}.png", row)
         timings[name] = {k: round(v, 3) for k, v in dec.timings_s.items()}
         timings[name]["nu_mu"] = {c.name: [round(c.estimate.nu, 4), round(c.estimate.mu, 3)] for c in dec.components}
+    # Fig. 4 style signatures of the built-in demo MatCap's high component
+    from clmatcap.decompose import matcap_from_array
+    from clmatcap.plot import plot_signatures
+    from clmatcap.synth import demo_matcap
+    demo = decompose(ctx, matcap_from_array(demo_matcap(256), name="demo"))
+    plot_signatures(demo.high.estimate, HERE / "images" / "signatures_demo_high.png", title="demo.exr (high)")
     (HERE / "images" / "timings.json").write_text(json.dumps({"device": device_name(ctx), "files": timings}, indent=2))
     print(json.dumps(timings, indent=2))
     return 0
