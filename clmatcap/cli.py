@@ -369,3 +369,88 @@ def devices():
     from .device import list_devices
     for line in list_devices():
         click.echo(line)
+
+
+# ------------------------------------------------------------------- render
+
+@main.command()
+@click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Image to write: .png/.tif (8-bit sRGB with alpha) or .exr (linear, half float).")
+@click.option("--size", type=click.IntRange(8, 16384), default=None,
+              help="Side in pixels of the sphere or mesh render.  Default: the sphere at the input "
+                   "MatCap's size and disk; 512 for meshes.  Normal maps render at their own size.")
+@click.option("--normals", type=click.Path(path_type=Path, dir_okay=False, exists=True), default=None,
+              help="Render a screen-space normal map (EXR: n; PNG/TIFF/JPEG: 0.5 n + 0.5; mask from alpha).")
+@click.option("--mesh", default=None, metavar="FILE.obj|FILE.ply|demo:knot|demo:blob",
+              help="Render a triangle mesh, rasterised orthographically with smooth shading.")
+@click.option("--rotate", "rotations", multiple=True, metavar="AXIS=DEG",
+              help="Rotate the lighting (both components), right-handed about the view-space axis "
+                   "x, y, z or X,Y,Z; repeatable, applied in order after --edit.")
+@click.option("--edit", "edit_file", type=click.Path(path_type=Path, dir_okay=False, exists=True), default=None,
+              help="JSON list of edits (rotate, color, intensity, roughness, silhouette, mix, paint, light, "
+                   "texture); file names in it are relative to it.")
+@click.option("--save-as", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Also write the edited decomposition as STEM.json + STEM.{low,high}.exr.")
+@click.pass_context
+def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file, save_as):
+    """Render a decomposition: the sphere, a normal map or a mesh, with edits (paper §5)."""
+    from .appearance import Appearance
+    from .conventions import Disk
+    from .edits import apply_edits, load_edits, parse_rotate
+    from .images import write_image
+    from .render import render_normals, render_sphere
+
+    if normals is not None and mesh is not None:
+        raise click.UsageError("give --normals or --mesh, not both")
+    suffix = output.suffix.lower()
+    if suffix not in (".png", ".tif", ".tiff", ".exr"):
+        raise click.BadParameter(f"{output}: use .png, .tif or .exr", param_hint="-o")
+    edits = load_edits(edit_file) if edit_file is not None else []
+    try:
+        edits = edits + [parse_rotate(spec) for spec in rotations]
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--rotate") from None
+    cl_ctx = _context(click_ctx)
+    appearance = Appearance.load(sidecar)
+    try:
+        edited = apply_edits(cl_ctx, appearance, edits,
+                             base_dir=edit_file.parent if edit_file is not None else None)
+    except ValueError as exc:
+        where = edit_file if edit_file is not None else "--rotate"
+        click.echo(f"clmatcap: error: {where}: {exc}", err=True)
+        click_ctx.exit(2)
+    if normals is not None:
+        from .normalmap import read_normal_map
+        n, mask = read_normal_map(normals)
+        image = render_normals(cl_ctx, edited, n, mask)
+    elif mesh is not None:
+        from .mesh import demo_mesh, load_mesh, rasterize_normals
+        if mesh.startswith("demo:"):
+            try:
+                vertices, faces = demo_mesh(mesh[5:])
+            except ValueError as exc:
+                raise click.BadParameter(str(exc), param_hint="--mesh") from None
+        else:
+            if not Path(mesh).is_file():
+                raise click.BadParameter(f"{mesh}: file not found", param_hint="--mesh")
+            vertices, faces = load_mesh(mesh)
+        n, mask = rasterize_normals(vertices, faces, size=size or 512)
+        image = render_normals(cl_ctx, edited, n, mask)
+    elif size is not None:
+        image = render_sphere(cl_ctx, edited, size)
+    else:
+        source, disk = appearance.sidecar.get("source", {}), appearance.sidecar.get("disk", {})
+        try:
+            frame = Disk(float(disk["cx"]), float(disk["cy"]), float(disk["r"]),
+                         int(source["width"]), int(source["height"]))
+        except (KeyError, TypeError, ValueError):
+            frame = Disk.inscribed(2 * appearance.low.size, 2 * appearance.low.size)
+        image = render_sphere(cl_ctx, edited, disk=frame)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    write_image(output, image)
+    log.info("%s: rendered %dx%d px with %d edit(s)", output, image.shape[1], image.shape[0], len(edits))
+    if save_as is not None:
+        stem = save_as.name[:-5] if save_as.name.endswith(".json") else save_as.name
+        edited.save(save_as.parent, stem)
+        log.info("%s: edited decomposition written", save_as.parent / f"{stem}.json")
