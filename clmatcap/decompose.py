@@ -25,7 +25,7 @@ import numpy as np
 import pyopencl as cl
 
 from . import __version__
-from .conventions import Disk, mu_of_nu
+from .conventions import Disk, disk_mask, mu_of_nu
 from .device import device_name
 from .estimate import ComponentEstimate, estimate_component, saturation_mask
 from .images import MatCap, read_matcap, write_exr, write_image
@@ -152,6 +152,23 @@ def _bound_low(estimate: ComponentEstimate, origin: str) -> ComponentEstimate:
     return replace(estimate, nu=nu, mu=mu_of_nu(nu), warnings=[*estimate.warnings, note])
 
 
+def _fill_dark_channels(estimate: ComponentEstimate, image: np.ndarray, disk: Disk) -> ComponentEstimate:
+    """A channel that is 0 at the brightest pixel but not elsewhere takes its own maximum as α0.
+
+    §3.2 reads α0 at the pixel of maximum luminance; when that pixel has, say,
+    no blue while other parts of the component do (iridescent highlights),
+    dividing by it would lose the blue entirely.
+    """
+    alpha0 = np.asarray(estimate.base_color, dtype=np.float64)
+    peak = image[disk_mask(disk)].max(axis=0) if image.size else np.zeros(3)
+    dark = (alpha0 <= 1e-6 * max(float(peak.max()), 1e-30)) & (peak > 0)
+    if not dark.any():
+        return estimate
+    alpha0 = np.where(dark, peak, alpha0)
+    return replace(estimate, base_color=tuple(float(c) for c in alpha0),
+                   warnings=[*estimate.warnings, "base_color_channel_from_max"])
+
+
 def _white_balance(image: np.ndarray, base_color) -> np.ndarray:
     """R* = R / α0 per channel (§4.2); a channel with α0 = 0 holds nothing and stays 0."""
     alpha0 = np.asarray(base_color, dtype=np.float32)
@@ -215,6 +232,8 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
         estimates[name] = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]] or None,
                                              signal=settings.signal, saturated=saturated)
     estimates["low"] = _bound_low(estimates["low"], origin)
+    for name, image in zip(("low", "high"), images):
+        estimates[name] = _fill_dark_channels(estimates[name], image, disk)
     timings["estimate"] = time.perf_counter() - t
     t = time.perf_counter()
     for name, image in zip(("low", "high"), images):

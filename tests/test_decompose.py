@@ -133,3 +133,19 @@ def test_given_size_and_roi(ctx, demo):
     assert dec.size == 64 and dec.high.pmap.shape == (64, 128, 3)
     assert dec.high.estimate.rois == [list(box)] and not dec.high.estimate.auto_roi
     assert dec.low.estimate.auto_roi
+
+
+def test_a_channel_dark_at_the_brightest_pixel_is_not_lost(ctx):
+    # An iridescent highlight: the brightest pixel has no blue, another one is blue.
+    size = 64
+    disk = Disk.inscribed(size, size)
+    rgb = np.zeros((size, size, 3), np.float32)
+    rgb[20:23, 20:23] = (1.0, 0.9, 0.0)
+    rgb[40:43, 36:39] = (0.0, 0.2, 0.8)
+    dec = decompose(ctx, matcap_from_array(rgb, disk=disk))
+    alpha0 = dec.high.estimate.base_color
+    assert alpha0[2] == pytest.approx(0.8, rel=1e-6)
+    assert "base_color_channel_from_max" in dec.high.estimate.warnings
+    mask = disk_mask(disk)
+    recon = dec.high.balanced * np.asarray(alpha0, np.float32)
+    np.testing.assert_allclose(recon[mask], dec.high.image[mask], atol=1e-6)
