@@ -161,6 +161,7 @@ class Morphology:
         self._geometry_key = None
         self._buffers: dict[str, cl.Buffer] = {}
         self.last_candidate_fraction = float("nan")
+        self._cap_hint: dict[int, int] = {}   # by id of the (cached) geometry
 
     def _buffer(self, array: np.ndarray) -> cl.Buffer:
         return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
@@ -248,7 +249,9 @@ class Morphology:
                                np.int32(nblocks), buffers["sstart"], ext, ext_n, sext, sext_n, sbest)
         count = np.empty(nblocks, dtype=np.int32)
         count_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, count.nbytes)
-        cap = min(nblocks, max(64, CANDIDATE_SLAB_BYTES // (4 * nblocks)))
+        # Start from the largest list this disk needed before (the erosion's
+        # dilation tells the opening's), so the pass rarely runs twice.
+        cap = min(nblocks, max(64, CANDIDATE_SLAB_BYTES // (4 * nblocks), self._cap_hint.get(id(geo), 0)))
         while True:
             candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * nblocks * cap)
             kernels["block_candidates"](
@@ -259,6 +262,7 @@ class Morphology:
             if count.max() <= cap:
                 break
             cap = int(count.max())          # rare: some block keeps more candidates than the slab holds
+            self._cap_hint[id(geo)] = cap
         self.last_candidate_fraction = float(count.sum()) / float(nblocks) ** 2
         log.debug("%.2f%% of block pairs survive the bounds", 100 * self.last_candidate_fraction)
         out = self._new(3 * n)
