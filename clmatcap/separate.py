@@ -64,6 +64,13 @@ class DiskGeometry:
     sstart: np.ndarray      # (S + 1,) int32: super-block s holds blocks sstart[s]..sstart[s+1]-1
     scone: np.ndarray       # (S, 4) float32
     scone_cs: np.ndarray    # (S, 2) float32
+    hstart: np.ndarray      # (H + 1,) int32: hyper-block h holds super-blocks hstart[h]..hstart[h+1]-1
+    hcone: np.ndarray       # (H, 4) float32
+    hcone_cs: np.ndarray    # (H, 2) float32
+
+    @property
+    def nhypers(self) -> int:
+        return self.hstart.size - 1
 
     @property
     def nsupers(self) -> int:
@@ -95,7 +102,23 @@ def _cones(normals: np.ndarray, first: np.ndarray, count: np.ndarray) -> tuple[n
     centre = mean / np.linalg.norm(mean, axis=0, keepdims=True)
     cosines = np.einsum("im,im->m", np.repeat(centre, count, axis=1), normals)
     angle = np.arccos(np.clip(np.minimum.reduceat(cosines, first), -1.0, 1.0))
-    return centre, np.minimum(angle + CONE_SLACK, np.pi / 2)
+    return centre, np.minimum(angle + CONE_SLACK, np.pi)
+
+
+def _runs(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and length of each run of equal consecutive ids."""
+    first = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    return first, np.diff(np.append(first, ids.size))
+
+
+def _group_cones(centre, angle, weight, first, count):
+    """Cones holding consecutive groups of cones (centres (3, k), angles, weights)."""
+    mean = np.add.reduceat(centre * weight, first, axis=1)
+    g_centre = mean / np.linalg.norm(mean, axis=0, keepdims=True)
+    spread = np.arccos(np.clip(np.einsum("im,im->m", np.repeat(g_centre, count, axis=1), centre), -1, 1))
+    # No clipping below π: a group spanning more than a hemisphere of normals
+    # (a small disk's hyper-block) must keep a cone that holds it.
+    return g_centre, np.minimum(np.maximum.reduceat(spread + angle, first), np.pi)
 
 
 def _cone_arrays(centre: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -120,32 +143,29 @@ def disk_geometry(disk: Disk, block: int = BLOCK) -> DiskGeometry:
     block_id = by * (bx.max() + 1) + bx
     sx, sy = bx // SUPER, by // SUPER
     super_id = sy * (sx.max() + 1) + sx
-    order = np.lexsort((cols, rows, block_id, super_id))
-    rows, cols, block_id, super_id = rows[order], cols[order], block_id[order], super_id[order]
-    _, first, count = np.unique(block_id, return_index=True, return_counts=True)
-    # np.unique sorts by block id; the layout is ordered by (super, block): re-sort.
-    first_order = np.argsort(first)
-    first, count = first[first_order], count[first_order]
+    hx, hy = sx // SUPER, sy // SUPER
+    hyper_id = hy * (hx.max() + 1) + hx
+    order = np.lexsort((cols, rows, block_id, super_id, hyper_id))
+    rows, cols, block_id, super_id, hyper_id = (a[order] for a in (rows, cols, block_id, super_id, hyper_id))
+    first, count = _runs(block_id)
     start = np.append(first, rows.size).astype(np.int32)
     slot = np.arange(rows.size) - np.repeat(first, count)
     n = normals[rows, cols].T.astype(np.float64)             # (3, m)
     centre, angle = _cones(n, first, count)
     cone, cone_cs = _cone_arrays(centre, angle)
-    block_super = super_id[first]
-    _, sfirst = np.unique(block_super, return_index=True)
-    sfirst = np.sort(sfirst)
-    scount = np.diff(np.append(sfirst, block_super.size))
-    # A super-block's cone holds its blocks' cones.
-    s_mean = np.add.reduceat(centre * count, sfirst, axis=1)
-    s_centre = s_mean / np.linalg.norm(s_mean, axis=0, keepdims=True)
-    spread = np.arccos(np.clip(np.einsum("im,im->m", np.repeat(s_centre, scount, axis=1), centre), -1, 1))
-    s_angle = np.minimum(np.maximum.reduceat(spread + angle, sfirst), np.pi / 2)
+    # Super-blocks group consecutive blocks, hyper-blocks consecutive super-blocks.
+    sfirst, scount = _runs(super_id[first])
+    s_centre, s_angle = _group_cones(centre, angle, count, sfirst, scount)
     scone, scone_cs = _cone_arrays(s_centre, s_angle)
-    log.debug("disk geometry: %d pixels, %d blocks of %d², %d super-blocks",
-              rows.size, count.size, block, sfirst.size)
+    hfirst, hcount = _runs(hyper_id[first][sfirst])
+    h_centre, h_angle = _group_cones(s_centre, s_angle, np.add.reduceat(count, sfirst), hfirst, hcount)
+    hcone, hcone_cs = _cone_arrays(h_centre, h_angle)
+    log.debug("disk geometry: %d pixels, %d blocks of %d², %d super-blocks, %d hyper-blocks",
+              rows.size, count.size, block, sfirst.size, hfirst.size)
     return DiskGeometry(rows, cols, np.ascontiguousarray(n, dtype=np.float32),
                         start, count.astype(np.int32), slot, cone, cone_cs,
-                        np.append(sfirst, count.size).astype(np.int32), scone, scone_cs)
+                        np.append(sfirst, count.size).astype(np.int32), scone, scone_cs,
+                        np.append(hfirst, sfirst.size).astype(np.int32), hcone, hcone_cs)
 
 
 class Morphology:
@@ -179,6 +199,8 @@ class Morphology:
                 "cone": self._buffer(geo.cone), "cone_cs": self._buffer(geo.cone_cs),
                 "scone": self._buffer(geo.scone), "scone_cs": self._buffer(geo.scone_cs),
                 "sstart": self._buffer(geo.sstart), "count": self._buffer(geo.count),
+                "hcone": self._buffer(geo.hcone), "hcone_cs": self._buffer(geo.hcone_cs),
+                "hstart": self._buffer(geo.hstart),
             }
             self._geometry_key = geo
         return self._buffers
@@ -244,9 +266,15 @@ class Morphology:
         kernels["block_stats"](self.queue, (round_up(nblocks, 16),), (16,), np.int32(nblocks), np.int32(n),
                                buffers["count"], buffers["pnx"], buffers["pny"], buffers["pnz"], w,
                                ext, ext_n, own)
+        nhypers = geo.nhypers
         sext, sext_n, sbest = self._new(3 * nsupers), self._new(12 * nsupers), self._new(3 * nsupers)
-        kernels["super_stats"](self.queue, (round_up(nsupers, 16),), (16,), np.int32(nsupers),
-                               np.int32(nblocks), buffers["sstart"], ext, ext_n, sext, sext_n, sbest)
+        kernels["group_stats"](self.queue, (round_up(nsupers, 16),), (16,), np.int32(nsupers),
+                               np.int32(nblocks), buffers["sstart"], ext, ext_n, np.int32(1), sbest,
+                               sext, sext_n, sbest)
+        hext, hext_n, hbest = self._new(3 * nhypers), self._new(12 * nhypers), self._new(3 * nhypers)
+        kernels["group_stats"](self.queue, (round_up(nhypers, 16),), (16,), np.int32(nhypers),
+                               np.int32(nsupers), buffers["hstart"], sext, sext_n, np.int32(0), sbest,
+                               hext, hext_n, hbest)
         count = np.empty(nblocks, dtype=np.int32)
         count_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, count.nbytes)
         # Start from the largest list this disk needed before (the erosion's
@@ -255,9 +283,11 @@ class Morphology:
         while True:
             candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * nblocks * cap)
             kernels["block_candidates"](
-                self.queue, (round_up(nblocks, 16),), (16,), np.int32(nblocks), np.int32(nsupers), np.int32(cap),
+                self.queue, (round_up(nblocks, 16),), (16,), np.int32(nblocks), np.int32(nsupers),
+                np.int32(nhypers), np.int32(cap),
                 buffers["cone"], buffers["cone_cs"], ext, ext_n, own, buffers["scone"], buffers["scone_cs"],
-                sext, sext_n, sbest, buffers["sstart"], count_buf, candidates)
+                sext, sext_n, sbest, buffers["sstart"], buffers["hcone"], buffers["hcone_cs"],
+                hext, hext_n, hbest, buffers["hstart"], count_buf, candidates)
             cl.enqueue_copy(self.queue, count, count_buf)
             if count.max() <= cap:
                 break

@@ -75,7 +75,8 @@ inline float cos_closest(float ca, float cb1, float sb1, float cb2, float sb2)
 {
     const float cb = cb1 * cb2 - sb1 * sb2;   /* cos(b1 + b2) */
     const float sb = sb1 * cb2 + cb1 * sb2;   /* sin(b1 + b2) */
-    if (ca >= cb) return 1.0f;
+    /* b1 + b2 >= pi (sin < 0 past it): the cones overlap whatever a is */
+    if (sb < 0.0f || ca >= cb) return 1.0f;
     const float s2 = 1.0f - ca * ca;
     const float sa = s2 > 0.0f ? sqrt_f(s2) : 0.0f;
     return ca * cb + sa * sb;
@@ -109,7 +110,10 @@ inline int may_beat(float e, float cc, float b)
  * at the pixel of normal ext_n[c * K + k]; own[c * K + k] is its smallest,
  * which every pixel of the block reaches through itself.  Super-blocks (4 x 4
  * blocks) have the same, plus the block holding their extreme (sbest) and
- * their blocks sstart[s] .. sstart[s + 1] - 1. */
+ * their blocks sstart[s] .. sstart[s + 1] - 1; hyper-blocks (4 x 4
+ * super-blocks) likewise, with their super-blocks hstart[h] .. hstart[h + 1] - 1.
+ * The descent goes hyper-block, super-block, block, so a query block looks at
+ * a few hundred groups instead of every super-block. */
 
 #define CONE_DOT(a, b) ((a).x * (b).x + (a).y * (b).y + (a).z * (b).z)
 
@@ -120,13 +124,35 @@ inline int may_beat(float e, float cc, float b)
  * are listed in T's slab candidates[T * cap ...], T and the final k_c first
  * so that the evaluation starts from a good bound; count[T] says how many
  * there are, even past cap (the caller then runs it again with a larger cap). */
-__kernel void block_candidates(const int nblocks, const int nsupers, const int cap,
+/* The bound every pixel of the query block (cone ct, cst) reaches through
+ * group g's extreme pixel, per channel, raising b_c (and its block k_c). */
+#define REACH_GROUP(gext_, gext_n_, gbest_, count_, g, set_k) { \
+    const float r0 = reachable(gext_[g], cos_farthest(CONE_DOT(ct, gext_n_[g]), cst.x, cst.y)); \
+    const float r1 = reachable(gext_[count_ + g], cos_farthest(CONE_DOT(ct, gext_n_[count_ + g]), cst.x, cst.y)); \
+    const float r2 = reachable(gext_[2 * count_ + g], cos_farthest(CONE_DOT(ct, gext_n_[2 * count_ + g]), cst.x, cst.y)); \
+    if (r0 > b0) { b0 = r0; if (set_k) k0 = gbest_[g]; } \
+    if (r1 > b1) { b1 = r1; if (set_k) k1 = gbest_[count_ + g]; } \
+    if (r2 > b2) { b2 = r2; if (set_k) k2 = gbest_[2 * count_ + g]; } }
+
+/* May some pixel of group g (cone gcone, gcs; maxima gext) beat the bounds? */
+/* May some pixel of a group (cone gc, gcs; channel maxima e0..e2) beat the bounds? */
+inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
+                          float e0, float e1, float e2, float b0, float b1, float b2)
+{
+    const float cc = cos_closest(CONE_DOT(ct, gc), cst.x, cst.y, gcs.x, gcs.y);
+    return may_beat(e0, cc, b0) || may_beat(e1, cc, b1) || may_beat(e2, cc, b2);
+}
+
+__kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers, const int cap,
                                __global const float4 *cone, __global const float2 *cone_cs,
                                __global const float *ext, __global const float4 *ext_n,
                                __global const float *own,
                                __global const float4 *scone, __global const float2 *scone_cs,
                                __global const float *sext, __global const float4 *sext_n,
                                __global const int *sbest, __global const int *sstart,
+                               __global const float4 *hcone, __global const float2 *hcone_cs,
+                               __global const float *hext, __global const float4 *hext_n,
+                               __global const int *hbest, __global const int *hstart,
                                __global int *count, __global int *candidates)
 {
     const int t = get_global_id(0);
@@ -135,14 +161,8 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int c
     const float2 cst = cone_cs[t];
     float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
     int k0 = t, k1 = t, k2 = t;
-    for (int s = 0; s < nsupers; ++s) {
-        const float r0 = reachable(sext[s], cos_farthest(CONE_DOT(ct, sext_n[s]), cst.x, cst.y));
-        const float r1 = reachable(sext[nsupers + s], cos_farthest(CONE_DOT(ct, sext_n[nsupers + s]), cst.x, cst.y));
-        const float r2 = reachable(sext[2 * nsupers + s], cos_farthest(CONE_DOT(ct, sext_n[2 * nsupers + s]), cst.x, cst.y));
-        if (r0 > b0) { b0 = r0; k0 = sbest[s]; }
-        if (r1 > b1) { b1 = r1; k1 = sbest[nsupers + s]; }
-        if (r2 > b2) { b2 = r2; k2 = sbest[2 * nsupers + s]; }
-    }
+    for (int h = 0; h < nhypers; ++h)
+        REACH_GROUP(hext, hext_n, hbest, nhypers, h, 1)
     const int base = t * cap, limit = base + cap;
     int n = base;
     /* the seeds come first, without repeats */
@@ -154,15 +174,26 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int c
     }
     const int nseeds = n - base;
     int p0 = -1, p1 = -1, p2 = -1;   /* list positions of better blocks met in the descent */
-    for (int s = 0; s < nsupers; ++s) {
-        const float cs = cos_closest(CONE_DOT(ct, scone[s]), cst.x, cst.y, scone_cs[s].x, scone_cs[s].y);
-        if (!(may_beat(sext[s], cs, b0) || may_beat(sext[nsupers + s], cs, b1)
-              || may_beat(sext[2 * nsupers + s], cs, b2)))
+    for (int h = 0; h < nhypers; ++h) {
+      if (!group_may_beat(ct, cst, hcone[h], hcone_cs[h], hext[h], hext[nhypers + h], hext[2 * nhypers + h],
+                          b0, b1, b2))
+          continue;
+      for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
+        if (!group_may_beat(ct, cst, scone[s], scone_cs[s], sext[s], sext[nsupers + s], sext[2 * nsupers + s],
+                            b0, b1, b2))
             continue;
+        /* its best block lets every pixel of T reach this; that block is kept
+         * below whatever the test says (an infinite bound beats nothing) */
+        const float before0 = b0, before1 = b1, before2 = b2;
+        REACH_GROUP(sext, sext_n, sbest, nsupers, s, 0)
+        const int q0 = b0 > before0 ? sbest[s] : -1;
+        const int q1 = b1 > before1 ? sbest[nsupers + s] : -1;
+        const int q2 = b2 > before2 ? sbest[2 * nsupers + s] : -1;
         for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
             if (k == seed[0] || k == seed[1] || k == seed[2] || k == seed[3]) continue;
             const float cc = cos_closest(CONE_DOT(ct, cone[k]), cst.x, cst.y, cone_cs[k].x, cone_cs[k].y);
-            if (!(may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
+            if (!(k == q0 || k == q1 || k == q2
+                  || may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
                   || may_beat(ext[2 * nblocks + k], cc, b2)))
                 continue;
             if (n < limit) candidates[n] = k;
@@ -175,6 +206,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int c
             if (r1 > b1) { b1 = r1; p1 = n - 1; }
             if (r2 > b2) { b2 = r2; p2 = n - 1; }
         }
+      }
     }
     count[t] = n - base;
     if (n > limit) return;
@@ -298,24 +330,27 @@ __kernel void block_stats(const int nblocks, const int n, __global const int *co
     }
 }
 
-/* One work item per super-block s: the largest block maximum per channel,
- * the block holding it (first on ties) and that block's extreme normal. */
-__kernel void super_stats(const int nsupers, const int nblocks, __global const int *sstart,
+/* One work item per group g (a super-block of blocks, or a hyper-block of
+ * super-blocks): the largest child maximum per channel, the block holding it
+ * (first on ties; child_best maps a child to its best block unless the
+ * children are blocks) and that block's extreme normal. */
+__kernel void group_stats(const int ngroups, const int nchildren, __global const int *gstart,
                           __global const float *ext, __global const float4 *ext_n,
-                          __global float *sext, __global float4 *sext_n, __global int *sbest)
+                          const int children_are_blocks, __global const int *child_best,
+                          __global float *gext, __global float4 *gext_n, __global int *gbest)
 {
-    const int s = get_global_id(0);
-    if (s >= nsupers) return;
+    const int g = get_global_id(0);
+    if (g >= ngroups) return;
     for (int c = 0; c < 3; ++c) {
         float hi = -INF_F;
-        int arg = sstart[s];
-        for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
-            const float x = ext[c * nblocks + k];
+        int arg = gstart[g];
+        for (int k = gstart[g]; k < gstart[g + 1]; ++k) {
+            const float x = ext[c * nchildren + k];
             if (x > hi) { hi = x; arg = k; }
         }
-        sext[c * nsupers + s] = hi;
-        sbest[c * nsupers + s] = arg;
-        sext_n[c * nsupers + s] = ext_n[c * nblocks + arg];
+        gext[c * ngroups + g] = hi;
+        gbest[c * ngroups + g] = children_are_blocks ? arg : child_best[c * nchildren + arg];
+        gext_n[c * ngroups + g] = ext_n[c * nchildren + arg];
     }
 }
 

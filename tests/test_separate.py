@@ -146,3 +146,8 @@ def test_geometry_layout_is_a_permutation_of_the_disk():
     super_of = np.repeat(np.arange(geo.nsupers), np.diff(geo.sstart))
     gap = np.arccos(np.clip(np.einsum("ki,ki->k", geo.cone[:, :3], geo.scone[super_of, :3]), -1, 1))
     assert (gap + geo.cone[:, 3] <= geo.scone[super_of, 3] + 1e-5).all()
+    # and every super-block cone inside its hyper-block's cone
+    hyper_of = np.repeat(np.arange(geo.nhypers), np.diff(geo.hstart))
+    gap = np.arccos(np.clip(np.einsum("ki,ki->k", geo.scone[:, :3], geo.hcone[hyper_of, :3]), -1, 1))
+    assert (gap + geo.scone[:, 3] <= geo.hcone[hyper_of, 3] + 1e-5).all()
+    assert geo.hstart[-1] == geo.nsupers and geo.sstart[-1] == geo.nblocks
