@@ -148,10 +148,12 @@ def _given(click_ctx, name: str) -> bool:
               help="Write the run's report (JSON: per-file status, stage timings, ν and µ, totals) here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout instead of the summary.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress, no per-file lines, no summary: only failures.")
+@click.option("--report-html", "report_html", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="After the run, write the HTML library report of OUTDIR here (as `clmatcap report`).")
 @click.pass_context
 def convert(click_ctx, inputs, outdir, opening, paraboloid_size, colorspace, separate, disk,
             rois_low, rois_high, signal, keep_layers, manifest, jobs, force, scheduler, report_path, as_json,
-            quiet):
+            quiet, report_html):
     """Decompose MatCap files into EXR pairs and JSON sidecars.
 
     INPUTS are files, folders (walked recursively for every image format
@@ -249,6 +251,11 @@ def convert(click_ctx, inputs, outdir, opening, paraboloid_size, colorspace, sep
         click.echo(json.dumps(report, indent=2))
     elif not quiet:
         click.echo(summary_table(report))
+    if report_html is not None:
+        from .report_html import write_html_report
+        Path(outdir).mkdir(parents=True, exist_ok=True)  # a run that converted nothing made no folder
+        write_html_report(_context(click_ctx), outdir, report_html,
+                          run_reports=[report_path] if report_path is not None else [report])
     totals = report["totals"]
     if totals["interrupted"]:
         click_ctx.exit(130)
@@ -454,3 +461,121 @@ def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file
         stem = save_as.name[:-5] if save_as.name.endswith(".json") else save_as.name
         edited.save(save_as.parent, stem)
         log.info("%s: edited decomposition written", save_as.parent / f"{stem}.json")
+
+
+# --------------------------------------------------------------- bake, envmap, report (issue 5)
+
+def _edits_from_options(edit_file, rotations) -> list:
+    """The --edit file's edits, then one rotate edit per --rotate (as ``render`` does)."""
+    from .edits import load_edits, parse_rotate
+
+    edits = load_edits(edit_file) if edit_file is not None else []
+    try:
+        return edits + [parse_rotate(spec) for spec in rotations]
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--rotate") from None
+
+
+@main.command()
+@click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="MatCap to write: .png (8-bit sRGB, alpha 0 outside the disk), .jpg/.tif (8-bit sRGB, "
+                   "black outside), or .exr (a Blender studio-light MatCap: diffuse.* = low, specular.* = high).")
+@click.option("--size", type=click.IntRange(8, 16384), default=None,
+              help="Side in pixels.  Default: the input MatCap's disk diameter.")
+@click.option("--rotate", "rotations", multiple=True, metavar="AXIS=DEG",
+              help="Rotate the lighting (both components) about the view-space axis x, y, z or X,Y,Z; "
+                   "repeatable, applied in order after --edit.")
+@click.option("--edit", "edit_file", type=click.Path(path_type=Path, dir_okay=False, exists=True), default=None,
+              help="JSON list of edits (see `clmatcap render --help`); file names in it are relative to it.")
+@click.option("--turntable", type=click.IntRange(1, 3600), default=None, metavar="K",
+              help="Write K frames OUT_0000.ext … of the lighting turning about the vertical axis, 360/K "
+                   "degrees apart, and OUT.gif when OpenImageIO writes GIF.")
+@click.pass_context
+def bake(click_ctx, sidecar, output, size, rotations, edit_file, turntable):
+    """Bake a decomposition (edited, rotated) back into a MatCap other tools read as it is."""
+    from .appearance import Appearance
+    from .bake import IMAGE_SUFFIXES, bake as bake_one, bake_turntable
+
+    if output.suffix.lower() not in IMAGE_SUFFIXES + (".exr",):
+        raise click.BadParameter(f"{output}: use {', '.join(IMAGE_SUFFIXES)} or .exr", param_hint="-o")
+    edits = _edits_from_options(edit_file, rotations)
+    cl_ctx = _context(click_ctx)
+    appearance = Appearance.load(sidecar)
+    base_dir = edit_file.parent if edit_file is not None else None
+    try:
+        if turntable:
+            for path in bake_turntable(cl_ctx, appearance, output, turntable, size=size, edits=edits,
+                                       base_dir=base_dir):
+                click.echo(str(path))
+        else:
+            click.echo(str(bake_one(cl_ctx, appearance, output, size=size, edits=edits, base_dir=base_dir)))
+    except ValueError as exc:
+        click.echo(f"clmatcap: error: {edit_file if edit_file is not None else '--rotate'}: {exc}", err=True)
+        click_ctx.exit(2)
+
+
+@main.command()
+@click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Lat-long (equirectangular) EXR to write, linear, half float.")
+@click.option("--component", type=click.Choice(["low", "high", "both"]), default="both", show_default=True,
+              help="One component's environment (times its α0), or their sum.")
+@click.option("--width", type=click.IntRange(4, 32768), default=None,
+              help="Width W in pixels (even; height W/2).  Default: a power of two ≥ π·S.")
+@click.option("--rotate", "rotations", multiple=True, metavar="AXIS=DEG",
+              help="Rotate the lighting first (as for bake); repeatable.")
+@click.option("--edit", "edit_file", type=click.Path(path_type=Path, dir_okay=False, exists=True), default=None,
+              help="JSON list of edits applied first (rotation, colour, intensity, roughness, paint, ...).")
+@click.pass_context
+def envmap(click_ctx, sidecar, output, component, width, rotations, edit_file):
+    """Write a decomposition's environment as a lat-long EXR for Blender and three.js.
+
+    Top row = +y (up); centre column = +x; three quarters across = +z, the
+    MatCap's centre: it faces three.js's default camera and, with Blender's
+    world (X, Y, Z) = view (x, -z, y), the Front-view camera.
+    """
+    from .appearance import Appearance
+    from .envmap import envmap as write_env
+
+    if output.suffix.lower() != ".exr":
+        raise click.BadParameter(f"{output}: an environment map is written as .exr", param_hint="-o")
+    if width is not None and width % 2:
+        raise click.BadParameter(f"{width}: the width must be even", param_hint="--width")
+    edits = _edits_from_options(edit_file, rotations)
+    cl_ctx = _context(click_ctx)
+    appearance = Appearance.load(sidecar)
+    try:
+        path = write_env(cl_ctx, appearance, output, component=component, width=width, edits=edits,
+                         base_dir=edit_file.parent if edit_file is not None else None)
+    except ValueError as exc:
+        click.echo(f"clmatcap: error: {edit_file if edit_file is not None else '--rotate'}: {exc}", err=True)
+        click_ctx.exit(2)
+    click.echo(str(path))
+
+
+@main.command()
+@click.argument("outdir", type=click.Path(path_type=Path, file_okay=False, exists=True))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="The HTML page; thumbnails go to OUTPUT_STEM_files/ beside it unless --embed.")
+@click.option("--run-report", "run_reports", type=click.Path(path_type=Path, dir_okay=False, exists=True),
+              multiple=True, help="A run report (convert --report) whose failures to list; repeatable.  Run "
+                                  "reports found under OUTDIR are read too.")
+@click.option("--thumb", type=click.IntRange(16, 1024), default=128, show_default=True,
+              help="Thumbnail side in pixels.")
+@click.option("--rotate", default="y=60", show_default=True, metavar="AXIS=DEG",
+              help="The lighting rotation of the re-rendered column.")
+@click.option("--embed", is_flag=True, help="Embed the thumbnails as data URIs: one file, larger.")
+@click.pass_context
+def report(click_ctx, outdir, output, run_reports, thumb, rotate, embed):
+    """Write an HTML page with one row per converted MatCap found under OUTDIR, sortable by ν."""
+    from .edits import parse_rotate
+    from .report_html import write_html_report
+
+    try:
+        parse_rotate(rotate)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--rotate") from None
+    path = write_html_report(_context(click_ctx), outdir, output, run_reports=run_reports, thumb=thumb,
+                             rotate=rotate, embed=embed)
+    click.echo(str(path))

@@ -1,0 +1,144 @@
+"""The HTML library report: rows, thumbnails' pixels, failures, no network, and a real browser (headless Chromium)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from clmatcap.appearance import Appearance, Layer
+from clmatcap.cli import main
+from clmatcap.conventions import paraboloid_directions
+from clmatcap.images import srgb_encode, write_image
+from clmatcap.render import render_sphere
+from clmatcap.report_html import find_files, write_html_report
+
+THUMB = 64
+
+
+def lobe_map(size, centre, width, floor):
+    c = np.asarray(centre, float) / np.linalg.norm(centre)
+    lobe = np.exp((paraboloid_directions(size) @ c - 1.0) / width)
+    return (floor + lobe[..., None] * np.array([1.0, 0.9, 0.8])).astype(np.float32)
+
+
+def make_library(root, count=3):
+    """``count`` decompositions under root/out (one in a subfolder), their inputs, and a run report with a failure."""
+    out = root / "out"
+    for k in range(count):
+        folder = out / ("sub" if k == 2 else "")
+        src = root / f"in{k}.png"
+        write_image(src, np.full((40, 40, 3), 0.2 + 0.2 * k, np.float32))
+        low = Layer("low", lobe_map(16, [-0.4, 0.6, 0.7], 0.5, 0.1), (0.6, 0.3, 0.2), 0.1 * (count - k), 0.7)
+        high = Layer("high", lobe_map(16, [0.6, 0.2, 0.77], 0.02, 0.0), (0.5, 0.5, 0.5), 0.01, 0.99)
+        app = Appearance(low=low, high=high, sidecar={
+            "source": {"path": str(src), "sha256": "0" * 64, "width": 40, "height": 40, "colorspace": "srgb"},
+            "disk": {"cx": 20.0, "cy": 20.0, "r": 20.0, "origin": "inscribed"},
+            "components": {"low": {"rois": [[4, 5, 9, 10]], "warnings": ["widest_window"]},
+                           "high": {"rois": [[25, 12, 30, 17]]}}})
+        app.save(folder, f"m{k}")
+    (out / "notes.json").write_text(json.dumps({"hello": 1}))
+    (out / "run.json").write_text(json.dumps({"schema": "clmatcap.report/1", "files": [
+        {"source": "lib/broken.png", "status": "failed", "reason": "cannot read image: Not a PNG file"},
+        {"source": "lib/ok.png", "status": "converted", "reason": None}]}))
+    return out
+
+
+def test_find_files_picks_sidecars_and_run_reports(tmp_path):
+    out = make_library(tmp_path)
+    sidecars, reports = find_files(out)
+    assert [p.name for p in sidecars] == ["m0.json", "m1.json", "m2.json"]
+    assert [p.name for p in reports] == ["run.json"]
+
+
+def test_page_rows_thumbnails_and_failures(ctx, tmp_path):
+    out = make_library(tmp_path)
+    page = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB)
+    text = page.read_text()
+    assert text.count("<tr data-name=") == 3
+    imgs = re.findall(r"<img [^>]*>", text)
+    assert len(imgs) == 3 * 6 and all('loading="lazy"' in i for i in imgs)
+    assert "http://" not in text and "https://" not in text  # nothing from the network
+    assert "lib/broken.png" in text and "Not a PNG file" in text and "lib/ok.png" not in text
+    assert "sub/m2" in text and "widest_window" in text
+    nus = [float(v) for v in re.findall(r'data-nu-low="([^"]*)"', text)]
+    assert np.allclose(nus, [0.3, 0.2, 0.1])  # found in name order
+    assert text.count('class="roi-low"') == 3 and text.count('class="roi-high"') == 3
+    # the low thumbnail is the low layer rendered alone, sRGB
+    app = Appearance.load(out / "m0.json")
+    alone = app.copy()
+    alone.high.intensity = 0.0
+    ref = render_sphere(ctx, alone, THUMB)
+    src = re.search(r'<img src="([^"]+)"[^>]*alt="low component"', text).group(1)
+    got = oiio.ImageBuf(str(tmp_path / src)).get_pixels(oiio.FLOAT)
+    assert got.shape == (THUMB, THUMB, 4)
+    mask = ref[..., 3] > 0
+    assert np.abs(got[mask, :3] - srgb_encode(np.clip(ref[mask, :3], 0, 1))).max() <= 0.5 / 255 + 1e-6
+    # the input thumbnail is the input, scaled
+    src = re.search(r'<img src="([^"]+)"[^>]*alt="input"', text).group(1)
+    inp = oiio.ImageBuf(str(tmp_path / src)).get_pixels(oiio.FLOAT)
+    assert np.abs(inp - srgb_encode(np.float32(0.2))).max() < 1.5 / 255
+
+
+def test_embedded_page_is_one_file(ctx, tmp_path):
+    out = make_library(tmp_path, count=1)
+    text = write_html_report(ctx, out, tmp_path / "one.html", thumb=32, embed=True).read_text()
+    srcs = re.findall(r'<img src="([^"]+)"', text)
+    assert len(srcs) == 6 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert all(base64.b64decode(s.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n" for s in srcs)
+    assert not (tmp_path / "one_files").exists()
+
+
+def test_report_cli(tmp_path):
+    from click.testing import CliRunner
+
+    out = make_library(tmp_path, count=1)
+    result = CliRunner().invoke(main, ["report", str(out), "-o", str(tmp_path / "r.html"), "--thumb", "32"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "r.html").is_file() and len(list((tmp_path / "r_files").glob("*.png"))) == 6
+    result = CliRunner().invoke(main, ["report", str(out), "-o", str(tmp_path / "r.html"), "--rotate", "q"])
+    assert result.exit_code == 2
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium)")
+def test_page_in_headless_chromium(ctx, tmp_path):
+    """The page in a real browser: every image decodes, no errors, the ν sort works."""
+    out = make_library(tmp_path, count=3)
+    page = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB)
+    profile = tmp_path / "profile"
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-extensions",
+           f"--user-data-dir={profile}", "--virtual-time-budget=10000", "--dump-dom",
+           page.resolve().as_uri() + "#selftest"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
+    match = re.search(r'<pre id="selftest-result" data-done="1">([^<]*)</pre>', done.stdout)
+    assert match, f"no self-test result; stderr: {done.stderr[-2000:]}"
+    result = json.loads(match.group(1).replace("&quot;", '"').replace("&amp;", "&"))
+    assert result["rows"] == 3 and result["images"] == 18
+    assert result["broken"] == [] and result["pending"] == 0
+    assert result["errors"] == []
+    assert result["sort_dir"] == "asc"
+    assert [float(v) for v in result["sorted_nu_low"]] == sorted(float(v) for v in result["sorted_nu_low"])
+    assert [round(float(v), 6) for v in result["sorted_nu_low"]] == [0.1, 0.2, 0.3]
+
+
+def test_convert_writes_the_html_report(tmp_path):
+    from click.testing import CliRunner
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "broken.png").write_bytes(b"not a png")
+    result = CliRunner().invoke(main, ["convert", "-o", str(tmp_path / "out"), "-j", "1", "--size", "32",
+                                       "--report-html", str(tmp_path / "r.html"), "-q", str(lib)])
+    assert result.exit_code == 1  # the broken file failed, the page is written all the same
+    text = (tmp_path / "r.html").read_text()
+    assert "broken.png" in text and "Failures (1)" in text and text.count("<tr data-name=") == 0
