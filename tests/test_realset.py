@@ -99,3 +99,35 @@ def test_opening_split_against_the_artists_split(ctx, real_matcaps, record_prope
     # soft diffuse layers are recovered closely
     for stem in ("blender53_clay_studio", "blender53_red_wax", "blender53_resin"):
         assert rows[stem]["relative_l1"] < 0.12, (stem, rows[stem])
+
+
+def test_bake_envmap_and_report_work_on_every_real_matcap(ctx, converted, tmp_path):
+    """Issue 5 on the whole sample set: a rotated PNG bake, a Blender EXR, a lat-long map, the report."""
+    import OpenImageIO as oiio
+
+    from clmatcap.appearance import Appearance
+    from clmatcap.bake import bake
+    from clmatcap.envmap import envmap
+    from clmatcap.report_html import write_html_report
+
+    out, _, _ = converted
+    sidecars = [p for p in sorted(out.glob("*.json")) if p.name != "report.json"]
+    assert len(sidecars) == 46
+    for sidecar in sidecars:
+        app = Appearance.load(sidecar)
+        png = bake(ctx, app, tmp_path / f"{sidecar.stem}.png", size=96, edits=[{"op": "rotate", "axis": "y",
+                                                                                  "degrees": 60}])
+        spec = oiio.ImageInput.open(str(png))
+        assert spec is not None and spec.spec().nchannels == 4 and spec.spec().width == 96
+        spec.close()
+        exr = bake(ctx, app, tmp_path / f"{sidecar.stem}.exr", size=96)
+        pixels, attrs = read_exr(exr)
+        assert attrs["channels"][:3] == ["diffuse.R", "diffuse.G", "diffuse.B"]
+        assert "specular.R" in attrs["channels"] and np.isfinite(pixels).all()
+        latlong = envmap(ctx, app, tmp_path / f"{sidecar.stem}.latlong.exr", width=128)
+        pixels, attrs = read_exr(latlong)
+        assert pixels.shape == (64, 128, 3) and np.isfinite(pixels).all() and pixels.min() >= 0
+        assert attrs["clmatcap:envmap"] == "latlong"
+    page = write_html_report(ctx, out, tmp_path / "report.html", thumb=48)
+    html = page.read_text(encoding="utf-8")
+    assert html.count("<tr data-name=") == 46
