@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from concurrent.futures import ThreadPoolExecutor
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -223,26 +224,40 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
 
     size = settings.paraboloid_size or disk.diameter
     rois = {"low": settings.rois_low, "high": settings.rois_high}
-    estimates, balanced, maps = {}, {}, {}
-    t = time.perf_counter()
     # Clamped LDR highlights show in the input, not in the high component: the
     # automatic ROIs must stay off them in both components.
     saturated = saturation_mask(rgb, disk)
-    for name, image in zip(("low", "high"), images):
-        estimates[name] = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]] or None,
-                                             signal=settings.signal, saturated=saturated)
-    estimates["low"] = _bound_low(estimates["low"], origin)
-    for name, image in zip(("low", "high"), images):
-        estimates[name] = _fill_dark_channels(estimates[name], image, disk)
-    timings["estimate"] = time.perf_counter() - t
-    t = time.perf_counter()
-    for name, image in zip(("low", "high"), images):
-        balanced[name] = _white_balance(image, estimates[name].base_color)
-        maps[name] = unwarp_to_paraboloid(ctx, balanced[name], disk, mu=estimates[name].mu, size=size)
-    timings["unwarp"] = time.perf_counter() - t
-    t = time.perf_counter()
-    filled = {name: inpaint_blind_spot(pmap, known, size=size) for name, (pmap, known) in maps.items()}
-    timings["inpaint"] = time.perf_counter() - t
+
+    def component_chain(name: str, image: np.ndarray) -> dict:
+        """§3 then §4.2 for one component, timed stage by stage."""
+        stage = {}
+        t = time.perf_counter()
+        est = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]] or None,
+                                 signal=settings.signal, saturated=saturated)
+        if name == "low":
+            est = _bound_low(est, origin)
+        est = _fill_dark_channels(est, image, disk)
+        stage["estimate"] = time.perf_counter() - t
+        t = time.perf_counter()
+        white = _white_balance(image, est.base_color)
+        pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size)
+        stage["unwarp"] = time.perf_counter() - t
+        t = time.perf_counter()
+        filled = inpaint_blind_spot(pmap, known, size=size)
+        stage["inpaint"] = time.perf_counter() - t
+        return {"estimate": est, "balanced": white, "pmap": filled, "known": known, "timings": stage}
+
+    # The two components are independent: run them side by side (each call
+    # makes its own kernel objects, and numpy and the queue release the GIL).
+    # A stage's time is then the longer of the two components'.
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clmatcap-component") as pool:
+        chains = dict(zip(("low", "high"), pool.map(component_chain, ("low", "high"), images)))
+    for stage in ("estimate", "unwarp", "inpaint"):
+        timings[stage] = max(chain["timings"][stage] for chain in chains.values())
+    estimates = {name: chain["estimate"] for name, chain in chains.items()}
+    balanced = {name: chain["balanced"] for name, chain in chains.items()}
+    filled = {name: chain["pmap"] for name, chain in chains.items()}
+    maps = {name: (chain["pmap"], chain["known"]) for name, chain in chains.items()}
 
     components = [Component(name=name, origin=origin, image=image, estimate=estimates[name],
                             balanced=balanced[name], pmap=filled[name], known=maps[name][1])
@@ -263,7 +278,8 @@ def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_lay
     outdir.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     sha = dec.matcap.source.get("sha256", "")
-    for c in dec.components:
+
+    def write_component(c: Component) -> None:
         est = c.estimate
         attributes = {
             "clmatcap:schema": SCHEMA_ID, "clmatcap:layout": LAYOUT, "clmatcap:size": dec.size,
@@ -279,6 +295,10 @@ def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_lay
                       attributes={"clmatcap:component": c.name, "clmatcap:space": "matcap"})
             write_exr(outdir / f"{stem}.{c.name}.balanced.exr", c.balanced,
                       attributes={"clmatcap:component": c.name, "clmatcap:space": "matcap white-balanced"})
+
+    # The two EXRs compress side by side (OpenImageIO releases the GIL).
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clmatcap-write") as pool:
+        list(pool.map(write_component, dec.components))
     dec.timings_s["write"] = time.perf_counter() - t
     dec.timings_s["total"] = dec.timings_s.get("total", 0.0) + dec.timings_s["write"]
     sidecar = dec.sidecar(stem)
