@@ -66,6 +66,7 @@ back half at their direction, so the map is seamless across the halves.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import threading
@@ -439,21 +440,14 @@ def _mode_profiles(k: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.where(k == 0, 1.0, np.where(k == 2, two, general))
 
 
-def disc_fill(table: "_AngleTable", radius: float, x: np.ndarray, y: np.ndarray, channels: int) -> np.ndarray:
-    """The radially guided fill of a disc in closed form, at points (x, y) about its centre.
-
-    The boundary colours (an angular table) are split into harmonics by an
-    FFT; each decays toward the centre by its profile P_k (:func:`_mode_profiles`),
-    evaluated on a polar grid and sampled bilinearly: O(S² + S·M log M)
-    instead of a sparse solve, for the large blind spots of small µ.
-    """
-    bins = table.bins
-    modes = scipy.fft.rfft(table.table[:, :channels], axis=0) / bins       # (bins//2 + 1, C)
+@functools.lru_cache(maxsize=8)
+def _disc_sampler(key: tuple, x: bytes, y: bytes, bins: int, radius: float):
+    """Where each point falls on the polar grid: it depends on the blind spot's shape only
+    (S, µ and the disk), so a library of same-size MatCaps computes it once."""
+    x = np.frombuffer(x)
+    y = np.frombuffer(y)
     angles = scipy.fft.next_fast_len(bins)       # the polar grid may be finer than the table
     n_r = max(2, int(np.ceil(radius)) + 2)
-    profiles = _mode_profiles(np.arange(modes.shape[0]), np.linspace(0.0, 1.0, n_r))
-    polar = scipy.fft.irfft(profiles[:, :, None] * modes[None], n=angles, axis=1) * angles
-    polar = np.concatenate([polar, polar[:, :1]], axis=1).astype(np.float32)   # periodic in angle
     rho = np.clip(np.hypot(x, y) / radius, 0.0, 1.0) * (n_r - 1)
     # table bin k is centred at angle (k + .5) 2π/bins - π
     u = (((np.arctan2(y, x) + np.pi) / (2 * np.pi) - 0.5 / bins) % 1.0) * angles
@@ -461,10 +455,36 @@ def disc_fill(table: "_AngleTable", radius: float, x: np.ndarray, y: np.ndarray,
     u0 = np.minimum(u.astype(np.int64), angles - 1)
     ar = (rho - r0).astype(np.float32)[:, None]
     au = (u - u0).astype(np.float32)[:, None]
-    flat = polar.reshape(-1, channels)
+    weights = ((1 - ar) * (1 - au), (1 - ar) * au, ar * (1 - au), ar * au)
     base = r0 * (angles + 1) + u0
-    out = ((1 - ar) * ((1 - au) * flat[base] + au * flat[base + 1])
-           + ar * ((1 - au) * flat[base + angles + 1] + au * flat[base + angles + 2]))
+    taps = (base, base + 1, base + angles + 1, base + angles + 2)
+    return angles, n_r, taps, weights
+
+
+def disc_fill(table: "_AngleTable", radius: float, x: np.ndarray, y: np.ndarray, channels: int,
+              *, key: tuple | None = None) -> np.ndarray:
+    """The radially guided fill of a disc in closed form, at points (x, y) about its centre.
+
+    The boundary colours (an angular table) are split into harmonics by an
+    FFT; each decays toward the centre by its profile P_k (:func:`_mode_profiles`),
+    evaluated on a polar grid and sampled bilinearly: O(S² + S·M log M)
+    instead of a sparse solve, for the large blind spots of small µ.  ``key``
+    names the point set (the unknown mask) so its polar coordinates are cached.
+    """
+    bins = table.bins
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    if key is None:
+        key = (hashlib.sha1(x.tobytes() + y.tobytes()).hexdigest(),)
+    angles, n_r, taps, weights = _disc_sampler((key, x.size), x.tobytes(), y.tobytes(), bins, float(radius))
+    modes = scipy.fft.rfft(table.table[:, :channels], axis=0) / bins       # (bins//2 + 1, C)
+    profiles = _mode_profiles(np.arange(modes.shape[0]), np.linspace(0.0, 1.0, n_r))
+    polar = scipy.fft.irfft(profiles[:, :, None] * modes[None], n=angles, axis=1) * angles
+    polar = np.concatenate([polar, polar[:, :1]], axis=1).astype(np.float32)   # periodic in angle
+    flat = polar.reshape(-1, channels)
+    out = weights[0] * flat[taps[0]]
+    for w, tap in zip(weights[1:], taps[1:]):
+        out += w * flat[tap]
     return out
 
 
@@ -549,7 +569,7 @@ def inpaint_blind_spot(pmap: np.ndarray, known: np.ndarray, *, size: int,
             boundary, col, row, table = _boundary_table(back, unknown, centre)
             radius = float(np.median(table.table[:, 3]))
             uj, ui = np.nonzero(unknown)
-            values = disc_fill(table, radius, col[ui], row[uj], 3)
+            values = disc_fill(table, radius, col[ui], row[uj], 3, key=_mask_key(unknown) + (centre,))
         elif method == "poisson":
             gx, gy, initial = radial_guidance(back, unknown, centre=centre)
             values = poisson_fill(back, unknown, gx, gy, initial=initial, tol=tol)[unknown]
