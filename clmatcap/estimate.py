@@ -449,7 +449,6 @@ def analyse_signature(variance: np.ndarray, balance: np.ndarray, epsilons: np.nd
     if signal not in SIGNALS:
         raise ValueError(f"unknown signal {signal!r}; expected one of {SIGNALS}")
     variance = np.asarray(variance, dtype=np.float64)
-    n_eps = variance.size
     k0 = int(np.searchsorted(epsilons, floor))
     k_top = int(np.searchsorted(epsilons, ceiling * (1.0 + 1e-9), side="right"))
     k1 = k0
