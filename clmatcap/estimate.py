@@ -424,6 +424,15 @@ def analysis_ceiling(disk: Disk, pixel) -> float:
     return min(WINDOW_MAX, RIM_REACH * (math.pi / 2 - math.asin(rho)))
 
 
+def _gradient(v: np.ndarray) -> np.ndarray:
+    """np.gradient of a short curve on a unit grid (central inside, one-sided at the ends), without its overhead."""
+    g = np.empty_like(v)
+    g[1:-1] = 0.5 * (v[2:] - v[:-2])
+    g[0] = v[1] - v[0]
+    g[-1] = v[-1] - v[-2]
+    return g
+
+
 def analyse_signature(variance: np.ndarray, balance: np.ndarray, epsilons: np.ndarray, *,
                       floor: float, signal: str, ceiling: float = WINDOW_MAX) -> SignaturePick | None:
     """Pick ε* on one signature as in Fig. 4; ``None`` for a degenerate signature.
@@ -460,12 +469,16 @@ def analyse_signature(variance: np.ndarray, balance: np.ndarray, epsilons: np.nd
     v = variance[k0:k1]
     vs = v.copy()
     vs[1:-1] = 0.25 * v[:-2] + 0.5 * v[1:-1] + 0.25 * v[2:]
-    d1 = np.gradient(vs)
+    d1 = _gradient(vs)
     d2 = np.zeros(n)
     d2[1:-1] = vs[2:] - 2.0 * vs[1:-1] + vs[:-2]
     tol = CURVATURE_TOL * np.abs(vs)
     log_eps = np.log(epsilons[k0:k1])
-    slope = np.gradient(np.log(vs), log_eps)  # d ln V / d ln ε
+    step = np.diff(log_eps)
+    if np.ptp(step) < 1e-9:       # the default ladder is even in ln ε
+        slope = _gradient(np.log(vs)) / step[0]                 # d ln V / d ln ε
+    else:
+        slope = np.gradient(np.log(vs), log_eps)
     last_concave = None
     k2 = None
     for k in range(1, n - 1):
@@ -768,12 +781,15 @@ class ComponentEstimate:
         }
 
 
-def _pick_all(sig: Signatures, signals: Sequence[str], floor: float, disk: Disk) -> dict[str, list[SignaturePick | None]]:
+def _pick_all(sig: Signatures, signals: Sequence[str], floor: float, disk: Disk,
+              wanted=None) -> dict[str, list[SignaturePick | None]]:
+    """Fig. 4 picks per signal and pixel; ``wanted(signal, pixel)`` False skips one (None)."""
     picks = {}
     for s in signals:
         curves = sig.curves(s)
         picks[s] = [analyse_signature(curves[p], sig.balance[p], sig.epsilons, floor=floor, signal=s,
                                       ceiling=analysis_ceiling(disk, sig.pixels[p]))
+                    if wanted is None or wanted(s, p) else None
                     for p in range(curves.shape[0])]
     return picks
 
@@ -864,7 +880,12 @@ def estimate_component(ctx: cl.Context, image: np.ndarray, disk: Disk, *, rois=N
     owner = np.concatenate([np.full(len(pl), bi) for bi, pl in enumerate(pixel_lists)]) \
         if pixel_lists else np.zeros(0, np.int64)
     sig = compute_signatures(ctx, lum, disk, pixels)
-    picks = _pick_all(sig, signals, floor, disk)
+    wanted = None
+    if auto and cands and signal == "auto":
+        # each automatic box is measured on its candidate's signal only
+        def wanted(s_name, p):
+            return s_name == ("value" if cands[int(owner[p])].kind == "peak" else "derivative")
+    picks = _pick_all(sig, signals, floor, disk, wanted)
     if auto and cands:
         for s_name, lst in picks.items():
             kept = []
