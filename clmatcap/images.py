@@ -849,6 +849,29 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, colorspace: str =
     _write_atomic(path, lambda tmp: _oiio_write(tmp, path, spec, q))
 
 
+def read_float(path: str | os.PathLike, *, what: str = "image") -> tuple[np.ndarray, oiio.ImageSpec]:
+    """Subimage 0 as stored, read as float32 (H, W, C) (integers scaled to [0, 1], no colour transform), and its spec.
+
+    Raises InputError (one line, starting with the path) when the file cannot be read.
+    """
+    path = Path(path)
+    oiio.geterror()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: cannot read {what}: {_one_line(_oiio_error(None))}")
+    try:
+        spec = inp.spec()
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        err = _oiio_error(inp, None)
+        if pixels is None or err:
+            raise InputError(f"{path}: truncated or corrupt image: {_one_line(err or 'no pixels read')}")
+    finally:
+        inp.close()
+        oiio.geterror()
+    a = np.asarray(pixels, dtype=np.float32)
+    return (a[:, :, None] if a.ndim == 2 else a), spec
+
+
 def read_exr(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
     """Read an EXR (or any image) back as float32 with its header attributes.
 
@@ -868,26 +891,10 @@ def read_exr(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
     InputError
         The file cannot be read.
     """
-    path = Path(path)
-    oiio.geterror()
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise InputError(f"{path}: cannot read image: {_one_line(_oiio_error(None))}")
-    try:
-        spec = inp.spec()
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
-        err = _oiio_error(inp, None)
-        if pixels is None or err:
-            raise InputError(f"{path}: truncated or corrupt image: {_one_line(err or 'no pixels read')}")
-        attributes: dict = {}
-        for p in spec.extra_attribs:
-            value = p.value
-            attributes[p.name] = list(value) if isinstance(value, tuple) else value
-        attributes["channels"] = list(spec.channelnames)
-    finally:
-        inp.close()
-        oiio.geterror()
-    a = np.asarray(pixels, dtype=np.float32)
-    if a.ndim == 2:
-        a = a[:, :, None]
+    a, spec = read_float(path)
+    attributes: dict = {}
+    for p in spec.extra_attribs:
+        value = p.value
+        attributes[p.name] = list(value) if isinstance(value, tuple) else value
+    attributes["channels"] = list(spec.channelnames)
     return a, attributes

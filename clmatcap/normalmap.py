@@ -25,7 +25,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from .errors import InputError
-from .images import _one_line, _oiio_error
+from .images import read_float
 
 log = logging.getLogger(__name__)
 
@@ -75,26 +75,12 @@ def read_normal_map(
         raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     if not 0.0 < tolerance < 1.0:
         raise ValueError(f"tolerance must lie in (0, 1), got {tolerance!r}")
-    oiio.geterror()
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise InputError(f"{path}: cannot read normal map: {_one_line(_oiio_error(None))}")
-    try:
-        spec = inp.spec()
-        # read_image(..., "float") maps integer data linearly to [0, 1] and applies no colour transform.
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
-        err = _oiio_error(inp, None)
-        if pixels is None or err:
-            raise InputError(f"{path}: truncated or corrupt image: {_one_line(err or 'no pixels read')}")
-        names = [n.lower() for n in spec.channelnames]
-        alpha_index = spec.alpha_channel
-        is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
-    finally:
-        inp.close()
-        oiio.geterror()
-    a = np.asarray(pixels, dtype=np.float64)
-    if a.ndim == 2:
-        a = a[:, :, None]
+    # integer data is scaled linearly to [0, 1]; no colour transform is applied
+    pixels, spec = read_float(path, what="normal map")
+    a = pixels.astype(np.float64)
+    names = [n.lower() for n in spec.channelnames]
+    alpha_index = spec.alpha_channel
+    is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
     if alpha_index < 0 and "a" in names:
         alpha_index = names.index("a")
     colour = [c for c in range(a.shape[2]) if c != alpha_index]
