@@ -26,13 +26,15 @@ import numpy as np
 import pyopencl as cl
 
 from . import __version__
-from .conventions import Disk, disk_mask, mu_of_nu
+from .conventions import Disk, disk_mask, luminance, mu_of_nu
 from .device import device_name
-from .estimate import ComponentEstimate, estimate_component, saturation_mask
-from .images import MatCap, read_matcap, write_exr, write_image
+from .estimate import NU_FALLBACK, SIGNALS, ComponentEstimate, base_color, estimate_component, saturation_mask
+from .images import MatCap, read_matcap, srgb_encode, write_exr, write_image
 from .inpaint import inpaint_blind_spot
+from .lobes import NU_HIGH_BOUNDS, NU_LOW_BOUNDS, LobeFit, fit_lobes, noise_sigma, outlier_mask
 from .paraboloid import unwarp_to_paraboloid
-from .separate import METHODS, separate
+from .quality import _WEAK_SIGNATURES, BLACK_FRACTION, BLACK_LEVEL, FIT_UNEXPLAINED_MAX, WEAK_LOW, Verdict, combine
+from .separate import METHODS, RIM_BAND_PX, rim_band_mask, separate
 from .sidecar import SCHEMA_ID, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -44,19 +46,27 @@ CONVENTION = ("view space +x right, +y up, +z toward the viewer; texel (i, j) of
               "(divided by base_color); render: base_color * map(warp(n, mu))")
 Box = tuple[int, int, int, int]
 
-# The opening's structuring function is the clamped cosine n_p·n_q, so no
-# feature it leaves in the low component is narrower than a cosine lobe, whose
-# variance along θ is π²/4 - 2 (∫t² cos t / ∫cos t over [-π/2, π/2]).
-NU_OPENING = math.pi ** 2 / 4 - 2
-# Where µ(ν) = 1 - 0.3ν - 1.1ν² reaches 0: the diffuse end of the correlation.
-NU_DIFFUSE = (-0.3 + math.sqrt(0.09 + 4.4)) / 2.2
+
+OPENINGS = ("robust",) + METHODS
+SIGNAL_CHOICES = ("auto",) + SIGNALS
+WORKING_SPACES = ("linear", "encoded")
+COLORSPACES = ("auto", "srgb", "linear")
 
 
 @dataclass(frozen=True)
 class Settings:
-    """Everything that shapes a decomposition's result (recorded in the sidecar)."""
+    """Everything that shapes a decomposition's result (recorded in the sidecar).
 
-    opening: str = "blocks"
+    ``opening``: ``robust`` (the default: the exact opening over trusted
+    erosion sources, :mod:`clmatcap.separate`), ``blocks`` (the paper's
+    opening, exact branch and bound) or ``reference`` (the paper's opening by
+    its O(M²) definition).  ``rim_band``: width in pixels of the untrusted
+    rim band.  ``signal``: the signal of user-ROI signatures for both
+    components, ``signal_low``/``signal_high`` per component (None: ``signal``).
+    ``working_space``: ``linear`` light (default) or sRGB-``encoded`` values.
+    """
+
+    opening: str = "robust"
     paraboloid_size: int | None = None
     colorspace: str = "auto"
     separate: bool = False
@@ -64,12 +74,30 @@ class Settings:
     rois_low: tuple[Box, ...] = ()
     rois_high: tuple[Box, ...] = ()
     signal: str = "auto"
+    signal_low: str | None = None
+    signal_high: str | None = None
+    rim_band: float = RIM_BAND_PX
+    working_space: str = "linear"
 
     def __post_init__(self):
-        if self.opening not in METHODS:
-            raise ValueError(f"opening must be one of {METHODS}, got {self.opening!r}")
+        def check(name, value, choices):
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {', '.join(map(str, choices))}, got {value!r}")
+        check("opening", self.opening, OPENINGS)
+        check("colorspace", self.colorspace, COLORSPACES)
+        check("signal", self.signal, SIGNAL_CHOICES)
+        check("signal_low", self.signal_low, SIGNAL_CHOICES + (None,))
+        check("signal_high", self.signal_high, SIGNAL_CHOICES + (None,))
+        check("working_space", self.working_space, WORKING_SPACES)
         if self.paraboloid_size is not None and not 8 <= self.paraboloid_size <= 8192:
             raise ValueError(f"paraboloid size must be within 8..8192, got {self.paraboloid_size}")
+        if not 0.0 <= float(self.rim_band) <= 64.0:
+            raise ValueError(f"rim band must be within 0..64 px, got {self.rim_band}")
+
+    def signal_of(self, component: str) -> str:
+        """The signature signal of ``component`` ("low" or "high")."""
+        own = self.signal_low if component == "low" else self.signal_high
+        return own if own is not None else self.signal
 
     def as_dict(self) -> dict:
         data = asdict(self)
@@ -90,6 +118,8 @@ class Component:
     balanced: np.ndarray             # image / α0
     pmap: np.ndarray                 # (S, 2S, 3) white-balanced dual paraboloid map
     known: np.ndarray                # (S, 2S) texels seen by the MatCap (False: blind spot)
+    quality: Verdict = field(default_factory=Verdict)
+    fit: LobeFit | None = None       # the forward-model fit that gave ν, if one did
 
 
 @dataclass
@@ -126,31 +156,22 @@ class Decomposition:
             "settings": self.settings.as_dict(),
             "timings_s": {k: round(float(v), 6) for k, v in self.timings_s.items()},
             "warnings": list(self.matcap.warnings),
+            "working_space": self.settings.working_space,
+            "quality": combine({c.name: c.quality for c in self.components}),
         }
 
     @staticmethod
     def _component_json(c: Component, stem: str) -> dict:
         data = c.estimate.to_json()
         data.update({"file": f"{stem}.{c.name}.exr", "origin": c.origin,
-                     "blind_spot_fraction": round(float(1.0 - c.known.mean()), 6)})
+                     "estimator": "signatures" if c.estimate.signal in SIGNALS else "fit",
+                     "blind_spot_fraction": round(float(1.0 - c.known.mean()), 6),
+                     "quality": c.quality.to_json()})
+        fit = c.fit
+        if fit is not None:
+            data["fit"] = {"unexplained": round(float(fit.residual), 6), "samples": fit.samples,
+                           "lights": [[round(float(x), 6) for x in d] for d in fit.lights]}
         return data
-
-
-def _bound_low(estimate: ComponentEstimate, origin: str) -> ComponentEstimate:
-    """Keep the low component's ν within what it can be (see NU_OPENING, NU_DIFFUSE).
-
-    A low component on which no signature settles is wider than the widest
-    window measures: it is taken as diffuse, µ = 0 (paper §3.1).  An opening's
-    low component estimated narrower than the structuring lobe has settled on
-    a kink the opening leaves where it cut a highlight: it is raised to it.
-    """
-    if "no_valid_signature" in estimate.warnings:
-        nu, note = NU_DIFFUSE, "wider_than_measurable"
-    elif origin == "opening" and estimate.nu < NU_OPENING:
-        nu, note = NU_OPENING, "raised_to_opening_width"
-    else:
-        return estimate
-    return replace(estimate, nu=nu, mu=mu_of_nu(nu), warnings=[*estimate.warnings, note])
 
 
 def _fill_dark_channels(estimate: ComponentEstimate, image: np.ndarray, disk: Disk) -> ComponentEstimate:
@@ -190,6 +211,166 @@ def matcap_from_array(rgb: np.ndarray, *, disk: Disk | None = None,
                   colorspace="linear", source=source)
 
 
+@dataclass
+class Trust:
+    """Which pixels of the input take part in the estimation, and why others do not."""
+
+    trusted: np.ndarray        # (H, W) bool
+    rim_band: np.ndarray       # (H, W) bool: the untrusted outer band
+    saturated: np.ndarray      # (H, W) bool: clamped LDR pixels
+    outliers: np.ndarray       # (H, W) bool: isolated specks (dead pixels)
+    noise: float               # robust noise level of the luminance
+
+
+def trust_map(rgb: np.ndarray, disk: Disk, rim_band_px: float) -> Trust:
+    """The pixels the estimation may use: the disk less its rim band, clamped pixels and specks."""
+    mask = disk_mask(disk)
+    band = rim_band_mask(disk, rim_band_px)
+    saturated = saturation_mask(rgb, disk)
+    lum = luminance(rgb)
+    inner = mask & ~band
+    noise = noise_sigma(lum, inner)
+    outliers = outlier_mask(lum, inner, noise)
+    return Trust(inner & ~saturated & ~outliers, band, saturated, outliers, noise)
+
+
+def _base_color(image: np.ndarray, disk: Disk, trusted: np.ndarray) -> tuple[float, float, float]:
+    """α0 (§3.2) read over trusted pixels only: a hot pixel or a bright rim must not set it."""
+    source = np.where(trusted[..., None], image, 0.0) if trusted.any() else image
+    return base_color(source, disk)[0]
+
+
+def _fit_component_lobes(lum: np.ndarray, disk: Disk, trust: Trust, images: dict, origin: str,
+                         nu_high_start: float) -> dict[str, tuple[float, LobeFit]]:
+    """ν of both components by the forward-model fit (:mod:`clmatcap.lobes`), {name: (ν, fit)}."""
+    seeds = {name: luminance(img) for name, img in images.items()}
+    fits: dict[str, tuple[float, LobeFit]] = {}
+    if origin == "opening":
+        fit = fit_lobes(lum, disk, trusted=trust.trusted, seeds_high=seeds["high"], seeds_low=seeds["low"],
+                        nu_high_start=nu_high_start, noise=trust.noise)
+        if fit is not None:
+            fits = {name: (fit.nu[name], fit) for name in ("low", "high")}
+        return fits
+    # The artist's layers are separate filters of the same lights: each is
+    # fitted alone, with lights seeded from the specular layer's highlights.
+    for name in ("low", "high"):
+        fit = fit_lobes(seeds[name], disk, trusted=trust.trusted, seeds_high=seeds["high"],
+                        seeds_low=seeds["low"], filters=(name,), nu_high_start=nu_high_start)
+        if fit is not None:
+            fits[name] = (fit.nu[name], fit)
+    return fits
+
+
+def estimate_filters(ctx: cl.Context, rgb: np.ndarray, images: dict[str, np.ndarray], origin: str,
+                     disk: Disk, settings: Settings, trust: Trust | None = None
+                     ) -> tuple[dict[str, ComponentEstimate], dict[str, Verdict], dict[str, LobeFit]]:
+    """α0, ν and µ of both components, and their quality verdicts (paper §3).
+
+    One path for ``convert`` and ``estimate``: a component with user ROIs is
+    measured by the paper's variance signatures in those boxes, with its own
+    signal; a component without is measured by the forward-model fit over the
+    whole trusted disk.  A fit that fails, or boxes that give no valid
+    signature, fall back to the other method, and the verdict says so.
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) the input in the working space, ≥ 0.
+    images : {"low": ..., "high": ...} the two components, same space.
+    origin : "opening" or "layer".
+    """
+    trust = trust or trust_map(rgb, disk, settings.rim_band)
+    lum = luminance(rgb)
+    rois = {"low": settings.rois_low, "high": settings.rois_high}
+    verdicts = {name: Verdict() for name in ("low", "high")}
+    estimates: dict[str, ComponentEstimate] = {}
+
+    # The paper's signatures on the high component with automatic boxes give
+    # the fit its starting ν_high (and so the density of its samples).
+    start = estimate_component(ctx, images["high"], disk, signal="auto", saturated=trust.saturated)
+    nu_high_start = float(np.clip(start.nu, 1e-3, 0.2))
+    fits = None
+    fitted: dict[str, LobeFit] = {}
+
+    for name in ("low", "high"):
+        image = images[name]
+        color = _base_color(image, disk, trust.trusted)
+        verdict = verdicts[name]
+        est = None
+        if rois[name]:
+            est = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]],
+                                     signal=settings.signal_of(name), saturated=trust.saturated)
+            for warning in est.warnings:
+                if warning in _WEAK_SIGNATURES:
+                    verdict.add("suspect", warning, _WEAK_SIGNATURES[warning])
+            if "no_valid_signature" in est.warnings:
+                est = None
+        if est is None and color != (0.0, 0.0, 0.0):
+            if fits is None:
+                fits = _fit_component_lobes(lum, disk, trust, images, origin, nu_high_start)
+            if name in fits:
+                nu, fit = fits[name]
+                est = ComponentEstimate(color, nu, mu_of_nu(nu), 0.0, "model", [], True, [])
+                fitted[name] = fit
+                if fit.residual > FIT_UNEXPLAINED_MAX:
+                    verdict.add("suspect", "poor_fit",
+                                f"the two-lobe model leaves {100 * fit.residual:.0f}% of the image unexplained: "
+                                "ν is approximate")
+                bounds = NU_LOW_BOUNDS if name == "low" else NU_HIGH_BOUNDS
+                if not bounds[0] * 1.01 < nu < bounds[1] * 0.99:
+                    verdict.add("suspect", "nu_at_bound", f"ν = {nu:.3g} sits at the edge of its range")
+            else:
+                # No fit: the paper's signatures with automatic boxes, as they are.
+                est = start if name == "high" else estimate_component(
+                    ctx, image, disk, signal=settings.signal_of(name), saturated=trust.saturated)
+                verdict.add("suspect", "no_fit", "the forward-model fit failed: ν from automatic variance signatures")
+                for warning in est.warnings:
+                    if warning in _WEAK_SIGNATURES and warning != "no_valid_signature":
+                        verdict.add("suspect", warning, _WEAK_SIGNATURES[warning])
+        if est is None:  # black component
+            est = ComponentEstimate((0.0, 0.0, 0.0), NU_FALLBACK, mu_of_nu(NU_FALLBACK), 0.0, "model", [],
+                                    not rois[name], ["zero_component"])
+        est = replace(est, base_color=color) if color != (0.0, 0.0, 0.0) else est
+        estimates[name] = _fill_dark_channels(est, image, disk)
+    _judge_components(estimates, verdicts, rgb, trust, origin)
+    return estimates, verdicts, fitted
+
+
+def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> None:
+    """Verdicts on what the components hold (module :mod:`clmatcap.quality`)."""
+    lum = luminance(rgb)
+    peak = float(lum[trust.trusted].max()) if trust.trusted.any() else 0.0
+    black = float(np.mean(lum[trust.trusted] <= BLACK_LEVEL * peak)) if peak > 0 else 1.0
+    low_peak = luminance(np.asarray(estimates["low"].base_color))
+    if peak <= 0.0:
+        for v in verdicts.values():
+            v.add("degenerate", "black_input", "the input is black: nothing to decompose")
+    elif low_peak <= 0.0:
+        if black >= BLACK_FRACTION:
+            verdicts["low"].add("suspect", "black_base",
+                                f"low component empty: the input's base is black ({100 * black:.0f}% of the disk)")
+        else:
+            verdicts["low"].add("degenerate", "empty_low",
+                                "low component empty although the input's base is not black")
+    elif origin == "opening" and low_peak < WEAK_LOW * peak:
+        verdicts["low"].add("suspect", "weak_low",
+                            f"low component nearly empty ({100 * low_peak / peak:.1f}% of the input's peak)")
+    if peak > 0.0 and luminance(np.asarray(estimates["high"].base_color)) <= 0.0:
+        verdicts["high"].add("suspect", "empty_high", "no high-frequency component: the input is smooth")
+    mask = trust.rim_band
+    inner = trust.trusted
+    if mask.any() and inner.any():
+        rim_level = float(np.median(lum[mask]))
+        if rim_level < 0.5 * float(np.median(lum[inner])):
+            verdicts["low"].add("ok", "dark_rim_excluded",
+                                "a dark rim band was left out of the erosion and filled in the maps")
+    if trust.outliers.any():
+        verdicts["low"].add("ok", "specks_filled",
+                            f"{int(trust.outliers.sum())} isolated dark or bright pixel(s) were left out")
+    if trust.saturated.any():
+        verdicts["high"].add("ok", "clamped_highlight",
+                             "the input's highlight is clamped: its core is left out of the estimate")
+
+
 def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings()) -> Decomposition:
     """Decompose one MatCap into two white-balanced dual paraboloid maps.
 
@@ -213,58 +394,75 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
                              separate=settings.separate)
     timings["read"] = time.perf_counter() - t0
     disk = matcap.disk
-    rgb, layers = matcap.nonnegative()
+    rgb, layers = working_values(matcap, settings.working_space)
     t = time.perf_counter()
-    if layers is not None and not settings.separate:
-        images, origin = layers, "layer"
-    else:
-        split = separate(ctx, rgb, disk, method=settings.opening)
-        images, origin = (split.low, split.high), "opening"
+    images, origin = split_components(ctx, rgb, layers, disk, settings)
     timings["separate"] = time.perf_counter() - t
 
     size = settings.paraboloid_size or disk.diameter
-    rois = {"low": settings.rois_low, "high": settings.rois_high}
-    # Clamped LDR highlights show in the input, not in the high component: the
-    # automatic ROIs must stay off them in both components.
-    saturated = saturation_mask(rgb, disk)
+    t = time.perf_counter()
+    estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings)
+    timings["estimate"] = time.perf_counter() - t
 
-    def component_chain(name: str, image: np.ndarray) -> dict:
-        """§3 then §4.2 for one component, timed stage by stage."""
+    def component_chain(name: str) -> dict:
+        """§4.2 for one component, timed stage by stage."""
         stage = {}
+        est = estimates[name]
         t = time.perf_counter()
-        est = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]] or None,
-                                 signal=settings.signal, saturated=saturated)
-        if name == "low":
-            est = _bound_low(est, origin)
-        est = _fill_dark_channels(est, image, disk)
-        stage["estimate"] = time.perf_counter() - t
-        t = time.perf_counter()
-        white = _white_balance(image, est.base_color)
-        pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size)
+        white = _white_balance(images[name], est.base_color)
+        pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size, rim_band_px=settings.rim_band)
         stage["unwarp"] = time.perf_counter() - t
         t = time.perf_counter()
         filled = inpaint_blind_spot(pmap, known, size=size)
         stage["inpaint"] = time.perf_counter() - t
-        return {"estimate": est, "balanced": white, "pmap": filled, "known": known, "timings": stage}
+        return {"balanced": white, "pmap": filled, "known": known, "timings": stage}
 
-    # The two components are independent: run them side by side (each call
-    # makes its own kernel objects, and numpy and the queue release the GIL).
-    # A stage's time is then the longer of the two components'.
+    # The two components are independent: run them side by side (numpy and
+    # the queue release the GIL).  A stage's time is the longer of the two.
     with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clmatcap-component") as pool:
-        chains = dict(zip(("low", "high"), pool.map(component_chain, ("low", "high"), images)))
-    for stage in ("estimate", "unwarp", "inpaint"):
+        chains = dict(zip(("low", "high"), pool.map(component_chain, ("low", "high"))))
+    for stage in ("unwarp", "inpaint"):
         timings[stage] = max(chain["timings"][stage] for chain in chains.values())
-    estimates = {name: chain["estimate"] for name, chain in chains.items()}
-    balanced = {name: chain["balanced"] for name, chain in chains.items()}
-    filled = {name: chain["pmap"] for name, chain in chains.items()}
-    maps = {name: (chain["pmap"], chain["known"]) for name, chain in chains.items()}
 
-    components = [Component(name=name, origin=origin, image=image, estimate=estimates[name],
-                            balanced=balanced[name], pmap=filled[name], known=maps[name][1])
-                  for name, image in zip(("low", "high"), images)]
+    components = [Component(name=name, origin=origin, image=images[name], estimate=estimates[name],
+                            balanced=chains[name]["balanced"], pmap=chains[name]["pmap"],
+                            known=chains[name]["known"], quality=verdicts[name], fit=fits.get(name))
+                  for name in ("low", "high")]
     timings["total"] = time.perf_counter() - t0
     return Decomposition(matcap=matcap, settings=settings, size=size, low=components[0], high=components[1],
                          device=device_name(ctx), timings_s=timings)
+
+
+def working_values(matcap: MatCap, space: str) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """The input (and its layers) ≥ 0 in the working space: linear light, or sRGB-encoded values.
+
+    Encoded values are what the authors decomposed (their published maps
+    reproduce their inputs only in that space); the renderer decodes the sum
+    of the components again (sidecar ``working_space``).
+    """
+    rgb, layers = matcap.nonnegative()
+    if space == "linear":
+        return rgb, layers
+    def encode(a):
+        return srgb_encode(a).astype(np.float32)
+
+    if layers is None:
+        return encode(rgb), None
+    # Layers add in linear light, and encoding does not distribute over a
+    # sum: the encoded diffuse, and what the specular adds to it once encoded.
+    low = encode(layers[0])
+    return encode(rgb), (low, np.maximum(encode(rgb) - low, 0.0))
+
+
+def split_components(ctx: cl.Context, rgb: np.ndarray, layers, disk: Disk, settings: Settings
+                     ) -> tuple[dict[str, np.ndarray], str]:
+    """The low and high components: the artist's layers as they are, or the opening's (§4.1)."""
+    if layers is not None and not settings.separate:
+        return {"low": layers[0], "high": np.maximum(layers[1], 0.0)}, "layer"
+    method = "blocks" if settings.opening == "robust" else settings.opening
+    sources = "trusted" if settings.opening == "robust" else "all"
+    split = separate(ctx, rgb, disk, method=method, sources=sources, rim_band_px=settings.rim_band)
+    return {"low": split.low, "high": split.high}, "opening"
 
 
 def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_layers: bool = False) -> dict:

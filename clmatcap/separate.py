@@ -10,6 +10,28 @@ cosine n_p·n_q weights the values::
 The high-frequency component is the input minus the opening.  Since an
 opening never exceeds its input, both are ≥ 0 and add up to the input.
 
+Real files break the literal definition: one black pixel anywhere in a
+hemisphere (a dead pixel, an outline, the dark anti-aliased rim most MatCaps
+have) drives the erosion's minimum to 0 over that whole hemisphere, and the
+low component vanishes.  So by default (``sources="trusted"``) the erosion
+takes its minimum over *trusted* sources only:
+
+* the pixels of the outer rim band (``RIM_BAND_PX`` pixels wide) are left out
+  as sources: anti-aliasing, outlines and detection error all live there;
+* a dark speck is replaced by its surroundings: a pixel that a small
+  grey-level closing (``SPECK_PX`` × ``SPECK_PX``) raises by more than
+  ``SPECK_CONTRAST`` of the closed value is a dead pixel, an outline or a
+  thin dark line, and takes the closed value.  Smooth shading is left exactly
+  as it is: a closing raises it by a tiny fraction at most.
+
+The dilation is the paper's, over every pixel, and the result is clipped to
+the input (the closing only raises sources, so the opening of the trusted
+sources may exceed the input at a dark speck: there the low component is the
+input and the high component 0).  On a clean MatCap the closing changes
+nothing and the rim band holds no source the minimum needs, so the result is
+the exact opening (``tests/test_separate.py`` states and checks the
+tolerance).  ``sources="all"`` is the paper's literal opening.
+
 Two exact evaluations share ``kernels/morphology.cl``:
 
 ``reference``
@@ -29,13 +51,19 @@ from dataclasses import dataclass
 
 import numpy as np
 import pyopencl as cl
+from scipy import ndimage
 
-from .conventions import Disk, disk_normals
+from .conventions import Disk, disk_mask, disk_normals, disk_uv
 from .device import get_program, get_queue, round_up
 
 log = logging.getLogger(__name__)
 
 METHODS = ("blocks", "reference")
+SOURCES = ("trusted", "all")
+# Anti-aliased and outlined rims are 1-3 px wide whatever the image size.
+RIM_BAND_PX = 3.0
+SPECK_PX = 5
+SPECK_CONTRAST = 0.25
 BLOCK = 8
 SLOTS = BLOCK * BLOCK
 SUPER = 4               # blocks per super-block side
@@ -317,9 +345,40 @@ class Separation:
     eroded: np.ndarray
     method: str
     timings_s: dict
+    sources: str = "all"
 
 
-def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blocks") -> Separation:
+def rim_band_mask(disk: Disk, band_px: float = RIM_BAND_PX) -> np.ndarray:
+    """(H, W) bool: disk pixels within ``band_px`` of the rim (ρ ≥ 1 - band/r)."""
+    u, v = disk_uv(disk)
+    rho2 = u * u + v * v
+    inner = max(0.0, 1.0 - band_px / disk.r)
+    return (rho2 < 1.0) & (rho2 >= inner * inner)
+
+
+def trusted_sources(values: np.ndarray, disk: Disk, *, rim_band_px: float = RIM_BAND_PX,
+                    speck_px: int = SPECK_PX) -> np.ndarray:
+    """The erosion's sources: dark specks filled by a closing, +inf on the rim band and outside.
+
+    ``values`` is (H, W, 3), ≥ 0.  The closing sees in-disk pixels only, so the
+    outside of the disk never leaks in.
+    """
+    mask = disk_mask(disk)
+    out = np.empty(values.shape, np.float32)
+    size = (int(speck_px), int(speck_px))
+    for c in range(values.shape[2]):
+        grown = ndimage.grey_dilation(np.where(mask, values[..., c], -np.inf), size=size, mode="constant",
+                                      cval=-np.inf)
+        closed = ndimage.grey_erosion(np.where(mask, grown, np.inf), size=size, mode="constant", cval=np.inf)
+        speck = mask & (values[..., c] < (1.0 - SPECK_CONTRAST) * closed)
+        out[..., c] = np.where(speck, closed, values[..., c])
+    untrusted = ~mask | rim_band_mask(disk, rim_band_px)
+    out[untrusted] = np.inf
+    return out
+
+
+def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blocks",
+             sources: str = "trusted", rim_band_px: float = RIM_BAND_PX) -> Separation:
     """Split a MatCap into low- and high-frequency components (paper §4.1).
 
     Parameters
@@ -332,6 +391,11 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
         The sphere; pixels outside it take no part and come out as 0.
     method : {"blocks", "reference"}, keyword-only
         Exact branch and bound (default) or the brute-force definition.
+    sources : {"trusted", "all"}, keyword-only
+        Erode over trusted sources (default; module docstring) or over every
+        pixel (the paper's literal opening).
+    rim_band_px : float, keyword-only
+        Width of the untrusted rim band with ``sources="trusted"``.
 
     Returns
     -------
@@ -342,18 +406,23 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[:2] != (disk.height, disk.width):
         raise ValueError(f"expected an image of shape ({disk.height}, {disk.width}, 3), got {rgb.shape}")
     t0 = time.perf_counter()
+    if sources not in SOURCES:
+        raise ValueError(f"unknown erosion sources {sources!r}; choose from {', '.join(SOURCES)}")
     geo = disk_geometry(disk)
     clamped = np.maximum(np.asarray(rgb, dtype=np.float32), 0.0)
     values = np.ascontiguousarray(clamped[geo.rows, geo.cols].T)
+    source = clamped if sources == "all" else trusted_sources(clamped, disk, rim_band_px=rim_band_px)
+    source_c = np.ascontiguousarray(source[geo.rows, geo.cols].T)
     t1 = time.perf_counter()
     morph = _morphology(ctx)
     if method == "blocks":
-        eroded_c, low_c = morph.opening(values, geo)
+        eroded_c, low_c = morph.opening(source_c, geo)
     else:
-        eroded_c = morph.apply("erode", values, geo, method=method)
+        eroded_c = morph.apply("erode", source_c, geo, method=method)
         low_c = morph.apply("dilate", eroded_c, geo, method=method)
     t2 = t3 = time.perf_counter()
-    # Float rounding of v·(n·n) may push the opening a hair above the input.
+    # Float rounding of v·(n·n) may push the opening a hair above the input,
+    # and trusted sources (raised specks) may push it well above at a speck.
     low_c = np.minimum(low_c, values)
     low = np.zeros_like(clamped)
     eroded = np.zeros_like(clamped)
@@ -364,4 +433,4 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     high = np.where(mask[..., None], clamped - low, 0.0).astype(np.float32)
     t4 = time.perf_counter()
     timings = {"opening": t2 - t1, "layout": (t1 - t0) + (t4 - t3)}
-    return Separation(low=low, high=high, eroded=eroded, method=method, timings_s=timings)
+    return Separation(low=low, high=high, eroded=eroded, method=method, timings_s=timings, sources=sources)
