@@ -34,7 +34,7 @@ from .inpaint import inpaint_blind_spot
 from .lobes import NU_HIGH_BOUNDS, NU_LOW_BOUNDS, LobeFit, fit_lobes, noise_sigma, outlier_mask
 from .paraboloid import unwarp_to_paraboloid
 from .quality import _WEAK_SIGNATURES, BLACK_FRACTION, BLACK_LEVEL, FIT_UNEXPLAINED_MAX, WEAK_LOW, Verdict, combine
-from .separate import METHODS, RIM_BAND_PX, rim_band_mask, separate
+from .separate import METHODS, RIM_BAND_PX, rim_band_mask, separate, untrusted_rim
 from .sidecar import SCHEMA_ID, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -61,7 +61,8 @@ class Settings:
     erosion sources, :mod:`clmatcap.separate`), ``blocks`` (the paper's
     opening, exact branch and bound) or ``reference`` (the paper's opening by
     its O(M²) definition).  ``rim_band``: width in pixels of the untrusted
-    rim band.  ``signal``: the signal of user-ROI signatures for both
+    rim band (None: the untrusted rim pixels are found,
+    :func:`clmatcap.separate.untrusted_rim`).  ``signal``: the signal of user-ROI signatures for both
     components, ``signal_low``/``signal_high`` per component (None: ``signal``).
     ``working_space``: ``linear`` light (default) or sRGB-``encoded`` values.
     """
@@ -76,7 +77,7 @@ class Settings:
     signal: str = "auto"
     signal_low: str | None = None
     signal_high: str | None = None
-    rim_band: float = RIM_BAND_PX
+    rim_band: float | None = None
     working_space: str = "linear"
 
     def __post_init__(self):
@@ -91,8 +92,8 @@ class Settings:
         check("working_space", self.working_space, WORKING_SPACES)
         if self.paraboloid_size is not None and not 8 <= self.paraboloid_size <= 8192:
             raise ValueError(f"paraboloid size must be within 8..8192, got {self.paraboloid_size}")
-        if not 0.0 <= float(self.rim_band) <= 64.0:
-            raise ValueError(f"rim band must be within 0..64 px, got {self.rim_band}")
+        if self.rim_band is not None and not 0.0 <= float(self.rim_band) <= 256.0:
+            raise ValueError(f"rim band must be within 0..256 px, got {self.rim_band}")
 
     def signal_of(self, component: str) -> str:
         """The signature signal of ``component`` ("low" or "high")."""
@@ -131,6 +132,7 @@ class Decomposition:
     high: Component
     device: str
     timings_s: dict = field(default_factory=dict)
+    untrusted: np.ndarray | None = None   # (H, W) rim pixels left out (erosion sources, maps)
 
     @property
     def components(self) -> tuple[Component, Component]:
@@ -147,7 +149,9 @@ class Decomposition:
         return {
             "schema": SCHEMA_ID,
             "source": source,
-            "disk": {"cx": disk.cx, "cy": disk.cy, "r": disk.r, "origin": origin},
+            "disk": {"cx": disk.cx, "cy": disk.cy, "r": disk.r, "origin": origin,
+                     "untrusted_rim_pixels": int(np.count_nonzero(self.untrusted)) if self.untrusted is not None
+                     else 0},
             "paraboloid": {"size": self.size, "width": 2 * self.size, "height": self.size,
                            "layout": LAYOUT, "convention": CONVENTION},
             "components": {c.name: self._component_json(c, stem) for c in self.components},
@@ -222,10 +226,13 @@ class Trust:
     noise: float               # robust noise level of the luminance
 
 
-def trust_map(rgb: np.ndarray, disk: Disk, rim_band_px: float) -> Trust:
-    """The pixels the estimation may use: the disk less its rim band, clamped pixels and specks."""
+def trust_map(rgb: np.ndarray, disk: Disk, untrusted: np.ndarray | None) -> Trust:
+    """The pixels the estimation may use: the disk less its outer band (at least ``RIM_BAND_PX``,
+    and every untrusted rim pixel), clamped pixels and specks."""
     mask = disk_mask(disk)
-    band = rim_band_mask(disk, rim_band_px)
+    band = rim_band_mask(disk, RIM_BAND_PX)
+    if untrusted is not None:
+        band = band | untrusted
     saturated = saturation_mask(rgb, disk)
     lum = luminance(rgb)
     inner = mask & ~band
@@ -278,7 +285,7 @@ def estimate_filters(ctx: cl.Context, rgb: np.ndarray, images: dict[str, np.ndar
     images : {"low": ..., "high": ...} the two components, same space.
     origin : "opening" or "layer".
     """
-    trust = trust or trust_map(rgb, disk, settings.rim_band)
+    trust = trust or trust_map(rgb, disk, untrusted_pixels(rgb, disk, settings))
     lum = luminance(rgb)
     rois = {"low": settings.rois_low, "high": settings.rois_high}
     verdicts = {name: Verdict() for name in ("low", "high")}
@@ -371,6 +378,17 @@ def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> No
                              "the input's highlight is clamped: its core is left out of the estimate")
 
 
+def untrusted_pixels(rgb: np.ndarray, disk: Disk, settings: Settings) -> np.ndarray | None:
+    """The rim pixels left out: the band the settings give, or those found on the input.
+
+    The paper's openings (``blocks``, ``reference``) trust every pixel unless
+    a band is given.
+    """
+    if settings.rim_band is None and settings.opening in METHODS:
+        return None
+    return untrusted_rim(luminance(rgb), disk, band_px=settings.rim_band)
+
+
 def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings()) -> Decomposition:
     """Decompose one MatCap into two white-balanced dual paraboloid maps.
 
@@ -396,12 +414,14 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
     disk = matcap.disk
     rgb, layers = working_values(matcap, settings.working_space)
     t = time.perf_counter()
-    images, origin = split_components(ctx, rgb, layers, disk, settings)
+    untrusted = untrusted_pixels(rgb, disk, settings)
+    images, origin = split_components(ctx, rgb, layers, disk, settings, untrusted)
     timings["separate"] = time.perf_counter() - t
 
     size = settings.paraboloid_size or disk.diameter
     t = time.perf_counter()
-    estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings)
+    trust = trust_map(rgb, disk, untrusted)
+    estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust)
     timings["estimate"] = time.perf_counter() - t
 
     def component_chain(name: str) -> dict:
@@ -410,7 +430,7 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
         est = estimates[name]
         t = time.perf_counter()
         white = _white_balance(images[name], est.base_color)
-        pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size, rim_band_px=settings.rim_band)
+        pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size, untrusted=untrusted)
         stage["unwarp"] = time.perf_counter() - t
         t = time.perf_counter()
         filled = inpaint_blind_spot(pmap, known, size=size)
@@ -430,7 +450,7 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
                   for name in ("low", "high")]
     timings["total"] = time.perf_counter() - t0
     return Decomposition(matcap=matcap, settings=settings, size=size, low=components[0], high=components[1],
-                         device=device_name(ctx), timings_s=timings)
+                         device=device_name(ctx), timings_s=timings, untrusted=untrusted)
 
 
 def working_values(matcap: MatCap, space: str) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
@@ -454,14 +474,15 @@ def working_values(matcap: MatCap, space: str) -> tuple[np.ndarray, tuple[np.nda
     return encode(rgb), (low, np.maximum(encode(rgb) - low, 0.0))
 
 
-def split_components(ctx: cl.Context, rgb: np.ndarray, layers, disk: Disk, settings: Settings
-                     ) -> tuple[dict[str, np.ndarray], str]:
+def split_components(ctx: cl.Context, rgb: np.ndarray, layers, disk: Disk, settings: Settings,
+                     untrusted: np.ndarray | None) -> tuple[dict[str, np.ndarray], str]:
     """The low and high components: the artist's layers as they are, or the opening's (§4.1)."""
     if layers is not None and not settings.separate:
         return {"low": layers[0], "high": np.maximum(layers[1], 0.0)}, "layer"
     method = "blocks" if settings.opening == "robust" else settings.opening
-    sources = "trusted" if settings.opening == "robust" else "all"
-    split = separate(ctx, rgb, disk, method=method, sources=sources, rim_band_px=settings.rim_band)
+    sources = "all" if untrusted is None and settings.opening in METHODS else "trusted"
+    split = separate(ctx, rgb, disk, method=method, sources=sources,
+                     untrusted=untrusted if untrusted is not None else np.zeros(rgb.shape[:2], bool))
     return {"low": split.low, "high": split.high}, "opening"
 
 

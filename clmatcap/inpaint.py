@@ -511,6 +511,45 @@ def _is_large_disc(unknown: np.ndarray, centre: tuple[float, float]) -> bool:
     return count >= DISC_MIN_FILL * np.pi * reach ** 2
 
 
+def _reach_the_back(pmap: np.ndarray, known: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """A blind spot that swallows the whole back half (small µ and a wide untrusted rim).
+
+    The known texels then form a disc around +z on the front half.  Its
+    colours are carried radially out to the front half's edge (the paper's
+    radial guidance, at its simplest: constant along each radius), and the
+    back half's guard band, which holds front directions, is looked up in
+    the result; the back half then has a known ring again for the solve.
+    """
+    front_known = known[:, :size]
+    if not front_known.any():
+        raise ValueError("inpaint_blind_spot: the map has no known texel")
+    j, i = np.mgrid[0:size, 0:size]
+    s = (i + 0.5) / size * 2.0 - 1.0
+    t = 1.0 - (j + 0.5) / size * 2.0
+    rho = np.hypot(s, t)
+    edge = float(rho[front_known].max())
+    # Keep a texel inside the known disc, where bilinear taps are all known.
+    inner = max(0.0, edge - 2.0 * (2.0 / size))
+    pmap = np.array(pmap, dtype=np.float32)
+    known = known.copy()
+    front = pmap[:, :size]
+    out = ~front_known & (rho > 0)
+    scale = np.minimum(1.0, inner / np.maximum(rho[out], 1e-12))
+    xs, ts = s[out] * scale, t[out] * scale
+    front[out] = _sample_half(front, (xs + 1.0) * 0.5 * size, (1.0 - ts) * 0.5 * size)
+    known[:, :size] = True
+    jb, ib = np.nonzero(~known[:, size:])
+    omega = conventions.texel_directions(ib + size, jb, size)
+    ahead = omega[:, 2] >= 0.0
+    fs = omega[ahead, 0] / (1.0 + omega[ahead, 2])
+    ft = omega[ahead, 1] / (1.0 + omega[ahead, 2])
+    pmap[jb[ahead], size + ib[ahead]] = _sample_half(front, (fs + 1.0) * 0.5 * size, (1.0 - ft) * 0.5 * size)
+    known[jb[ahead], size + ib[ahead]] = True
+    if not known[:, size:].any():
+        raise ValueError("inpaint_blind_spot: the back half has no known texel and no guard band")
+    return pmap, known
+
+
 def inpaint_blind_spot(pmap: np.ndarray, known: np.ndarray, *, size: int,
                        tol: float = DEFAULT_TOL, method: str = "auto") -> np.ndarray:
     """Fill the unknown texels of a dual paraboloid map (paper §4.2, Fig. 9 right).
@@ -541,8 +580,9 @@ def inpaint_blind_spot(pmap: np.ndarray, known: np.ndarray, *, size: int,
     Raises
     ------
     ValueError
-        On mismatched shapes, non-finite known texels, or a back half with no
-        known texel at all.
+        On mismatched shapes, non-finite known texels, or a map with no known
+        texel at all.  A back half with none is reached from the front
+        (:func:`_reach_the_back`).
     """
     size = int(size)
     pmap = np.asarray(pmap)
@@ -554,7 +594,8 @@ def inpaint_blind_spot(pmap: np.ndarray, known: np.ndarray, *, size: int,
         raise ValueError("inpaint_blind_spot: non-finite values on known texels")
     back_unknown = ~known[:, size:]
     if back_unknown.all():
-        raise ValueError("inpaint_blind_spot: the back half has no known texel")
+        pmap, known = _reach_the_back(pmap, known, size)
+        back_unknown = ~known[:, size:]
     result = np.where(known[..., None], pmap, 0).astype(np.float32)
     if back_unknown.any():
         # Solve in the box of the blind spot and its ring; -z is the back half's centre.

@@ -35,7 +35,7 @@ Samples
     Disk pixels, taken on a grid thinned so that about ``SAMPLES_TARGET``
     remain (point samples, so the thinning adds no blur), but never so thin
     that the sharpest starting lobe spans fewer than ``SAMPLES_PER_STD``
-    samples per standard deviation.  Untrusted pixels are left out: the rim
+    samples per standard deviation, nor thicker than ``SAMPLES_MAX``.  Untrusted pixels are left out: the rim
     band, clamped (saturated) pixels, and isolated outliers (dead pixels,
     specks: more than ``OUTLIER_NOISE`` noise levels from their 3×3 median).
 
@@ -59,11 +59,12 @@ from .conventions import Disk, disk_uv, mu_of_nu
 log = logging.getLogger(__name__)
 
 SAMPLES_TARGET = 3000
+SAMPLES_MAX = 6000
 SAMPLES_PER_STD = 2.5
 MAX_LIGHTS = 4
 PEAK_FRACTION = 0.05
 OUTLIER_NOISE = 6.0
-NU_LOW_BOUNDS = (0.12, 2.5)
+NU_LOW_BOUNDS = (0.2, 2.5)
 NU_HIGH_BOUNDS = (2e-4, 0.45)
 NU_LOW_STARTS = (0.35, 0.5, 0.7, 0.9, 1.2)
 MAX_EVALUATIONS = 150
@@ -233,7 +234,8 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
     sharpest = nu_high_start if "high" in filters else NU_LOW_STARTS[0]
     stride_density = max(1, int(math.sqrt(mask.sum() / SAMPLES_TARGET)))
     stride_detail = max(1, int(math.sqrt(sharpest) * disk.r / SAMPLES_PER_STD))
-    stride = max(1, min(stride_density, stride_detail))
+    stride_cap = max(1, int(math.ceil(math.sqrt(mask.sum() / SAMPLES_MAX))))
+    stride = max(stride_cap, min(stride_density, stride_detail))
     normals, data = trusted_samples(lum, disk, mask, stride=stride)
     if data.size < 32 or not np.any(data > 0):
         return None

@@ -60,23 +60,31 @@ def _check(component: np.ndarray, disk: Disk, mu: float, size: int) -> np.ndarra
     return np.where(inside[..., None], component, 0.0).astype(np.float32)
 
 
-def trusted_elevation(disk: Disk, rim_band_px: float) -> float:
-    """The largest normal elevation θ kept when the outer ``rim_band_px`` of the disk is not trusted."""
-    return float(np.arcsin(np.clip(1.0 - rim_band_px / disk.r, 0.0, 1.0)))
+def blind_spot_zmin(mu: float) -> float:
+    """The z below which directions are in the blind spot: θ_ω / (1 + µ) > π/2 ⇔ ω_z < -sin(µπ/2)."""
+    return -float(np.sin(mu * np.pi / 2.0))
 
 
-def blind_spot_zmin(mu: float, theta_max: float = np.pi / 2) -> float:
-    """The z below which directions are in the blind spot: θ_ω / (1 + µ) > θ_max.
+def _poison(component: np.ndarray, untrusted: np.ndarray | None) -> np.ndarray:
+    """Untrusted pixels become NaN, so any texel whose lookup touches one comes out non-finite."""
+    if untrusted is None or not np.any(untrusted):
+        return component
+    out = component.copy()
+    out[np.asarray(untrusted, bool)] = np.nan
+    return out
 
-    With the whole disk trusted (θ_max = π/2) this is ω_z < -sin(µπ/2).  A
-    smaller θ_max (an untrusted rim band) widens the blind spot: the rim,
-    squeezed into a pinwheel around -z by the warp, is filled instead.
-    """
-    return float(np.cos(min(np.pi, (1.0 + mu) * theta_max)))
+
+def _unknown_where_poisoned(pmap: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    bad = ~np.isfinite(pmap).all(axis=-1)
+    if bad.any():
+        pmap[bad] = 0.0
+        known = known & ~bad
+    return pmap, known
 
 
 def unwarp_to_paraboloid(ctx: cl.Context, component: np.ndarray, disk: Disk, *,
-                         mu: float, size: int, rim_band_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                         mu: float, size: int, untrusted: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Unwarp a white-balanced MatCap component into a dual paraboloid map, on OpenCL.
 
     Parameters
@@ -92,9 +100,11 @@ def unwarp_to_paraboloid(ctx: cl.Context, component: np.ndarray, disk: Disk, *,
         Filter slope µ in [0, 1] (paper §3, µ(ν)).
     size : int
         Paraboloid size S: the map is 2S × S, front half on the left.
-    rim_band_px : float
-        Width of the untrusted rim band: directions seen only there are left
-        unknown, as part of the blind spot (:func:`blind_spot_zmin`).
+    untrusted : ndarray of bool, shape (H, W), optional
+        Pixels not to be looked up (a dark anti-aliased rim or ring): texels
+        that would read them are unknown, part of the blind spot, and filled.
+        This is what keeps the rim, which the warp squeezes into a pinwheel
+        around -z, out of the maps.
 
     Returns
     -------
@@ -104,7 +114,7 @@ def unwarp_to_paraboloid(ctx: cl.Context, component: np.ndarray, disk: Disk, *,
         False on the blind spot and on texels whose lookup found no pixel of
         the disk; :func:`clmatcap.inpaint.inpaint_blind_spot` fills them.
     """
-    component = _check(component, disk, mu, size)
+    component = _poison(_check(component, disk, mu, size), untrusted)
     size = int(size)
     queue = get_queue(ctx)
     program = get_program(ctx, "paraboloid")
@@ -117,21 +127,21 @@ def unwarp_to_paraboloid(ctx: cl.Context, component: np.ndarray, disk: Disk, *,
     kernel = cl.Kernel(program, "unwarp_paraboloid")
     kernel.set_args(src, np.int32(disk.width), np.int32(disk.height),
                     np.float32(disk.cx), np.float32(disk.cy), np.float32(disk.r),
-                    np.int32(size), np.float32(mu), np.float32(blind_spot_zmin(mu, trusted_elevation(disk, rim_band_px))),
+                    np.int32(size), np.float32(mu), np.float32(blind_spot_zmin(mu)),
                     pmap_buf, known_buf)
     global_size = (round_up(2 * size, LOCAL_SIZE[0]), round_up(size, LOCAL_SIZE[1]))
     cl.enqueue_nd_range_kernel(queue, kernel, global_size, LOCAL_SIZE)
     cl.enqueue_copy(queue, pmap, pmap_buf)
     cl.enqueue_copy(queue, known, known_buf)
     queue.finish()
-    known = known.astype(bool)
+    pmap, known = _unknown_where_poisoned(pmap, known.astype(bool))
     log.debug("unwarped S=%d mu=%.4f: %d of %d texels unknown", size, mu,
               int((~known).sum()), known.size)
     return pmap, known
 
 
 def unwarp_reference(component: np.ndarray, disk: Disk, *, mu: float,
-                     size: int, rim_band_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                     size: int, untrusted: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Numpy (float64) twin of :func:`unwarp_to_paraboloid`, for tests.
 
     Written directly with :mod:`clmatcap.conventions`: texel directions,
@@ -139,11 +149,10 @@ def unwarp_reference(component: np.ndarray, disk: Disk, *, mu: float,
     ``disk_mask`` for the lookup.  Same parameters and returns (pmap in
     float64).
     """
-    component = _check(component, disk, mu, size)
+    component = _poison(_check(component, disk, mu, size), untrusted)
     size = int(size)
     omega = conventions.paraboloid_directions(size)
-    n, _ = conventions.unwarp(omega, mu)
-    seen = omega[..., 2] >= blind_spot_zmin(mu, trusted_elevation(disk, rim_band_px))
+    n, seen = conventions.unwarp(omega, mu)
     px, py = conventions.normal_to_pixel(n, disk)
     x, y = px - 0.5, py - 0.5
     i0, j0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
@@ -162,4 +171,4 @@ def unwarp_reference(component: np.ndarray, disk: Disk, *, mu: float,
     known = wsum > 0
     value[known] /= wsum[known][:, None]
     value[~known] = 0.0
-    return value, known
+    return _unknown_where_poisoned(value, known)

@@ -16,8 +16,10 @@ have) drives the erosion's minimum to 0 over that whole hemisphere, and the
 low component vanishes.  So by default (``sources="trusted"``) the erosion
 takes its minimum over *trusted* sources only:
 
-* the pixels of the outer rim band (``RIM_BAND_PX`` pixels wide) are left out
-  as sources: anti-aliasing, outlines and detection error all live there;
+* untrusted rim pixels are left out as sources (:func:`untrusted_rim`): the
+  dark anti-aliased blend with the background in the outer ``RIM_BAND_PX``
+  pixels, and a dark ring (an outline, or a margin the disk detection kept)
+  that runs round the rim;
 * a dark speck is replaced by its surroundings: a pixel that a small
   grey-level closing (``SPECK_PX`` × ``SPECK_PX``) raises by more than
   ``SPECK_CONTRAST`` of the closed value is a dead pixel, an outline or a
@@ -53,7 +55,7 @@ import numpy as np
 import pyopencl as cl
 from scipy import ndimage
 
-from .conventions import Disk, disk_mask, disk_normals, disk_uv
+from .conventions import Disk, disk_mask, disk_normals, disk_uv, luminance
 from .device import get_program, get_queue, round_up
 
 log = logging.getLogger(__name__)
@@ -63,6 +65,16 @@ SOURCES = ("trusted", "all")
 # Anti-aliased and outlined rims are 1-3 px wide whatever the image size.
 RIM_BAND_PX = 3.0
 SPECK_PX = 5
+# A ring is a dark rim when it is at most this fraction of the disk's typical
+# level (the median inside ρ < 0.8), along more than half of the circumference.
+DARK_RIM_LEVEL = 0.1
+DARK_RIM_MAX = 0.15      # the widest band, as a fraction of the radius
+# An anti-aliased rim pixel is darker than this fraction of its neighbour
+# AA_REACH_PX further in; smooth shading, even a cosine falling to the rim,
+# changes less over that reach, except a cosine in its last pixel or two.
+AA_RATIO = 0.8
+AA_REACH_PX = 2.5
+AA_RING_FRACTION = 0.9
 SPECK_CONTRAST = 0.25
 BLOCK = 8
 SLOTS = BLOCK * BLOCK
@@ -348,37 +360,103 @@ class Separation:
     sources: str = "all"
 
 
-def rim_band_mask(disk: Disk, band_px: float = RIM_BAND_PX) -> np.ndarray:
-    """(H, W) bool: disk pixels within ``band_px`` of the rim (ρ ≥ 1 - band/r)."""
+def rim_depth(disk: Disk) -> np.ndarray:
+    """(H, W) distance in pixels from each pixel centre to the rim, r(1 - ρ) (negative outside)."""
     u, v = disk_uv(disk)
-    rho2 = u * u + v * v
-    inner = max(0.0, 1.0 - band_px / disk.r)
-    return (rho2 < 1.0) & (rho2 >= inner * inner)
+    return disk.r * (1.0 - np.sqrt(u * u + v * v))
 
 
-def trusted_sources(values: np.ndarray, disk: Disk, *, rim_band_px: float = RIM_BAND_PX,
-                    speck_px: int = SPECK_PX) -> np.ndarray:
-    """The erosion's sources: dark specks filled by a closing, +inf on the rim band and outside.
+def rim_band_mask(disk: Disk, band_px: float = RIM_BAND_PX) -> np.ndarray:
+    """(H, W) bool: disk pixels within ``band_px`` of the rim."""
+    depth = rim_depth(disk)
+    return (depth > 0.0) & (depth <= band_px)
+
+
+def dark_ring_width(lum: np.ndarray, disk: Disk) -> float:
+    """Width in pixels of a dark ring round the rim (an outline, or a margin the disk kept); 0 if none.
+
+    Along 360 radii the depth from the rim to the first pixel brighter than
+    ``DARK_RIM_LEVEL`` of the disk's typical level (the median inside ρ < 0.8)
+    is measured.  A ring runs all round: the median depth exceeds
+    ``RIM_BAND_PX``.  Its width then covers nine radii in ten, up to
+    ``DARK_RIM_MAX`` of the radius.  A shadow that reaches the rim on one side
+    is not a ring (its median depth is small) and is left alone.
+    """
+    mask = disk_mask(disk)
+    u, v = disk_uv(disk)
+    core = mask & (u * u + v * v < 0.64)
+    if not core.any():
+        return 0.0
+    typical = float(np.median(lum[core]))
+    if not typical > 0.0:
+        return 0.0
+    limit = DARK_RIM_MAX * disk.r
+    depth = np.arange(0.5, max(limit, 1.0), 0.5)
+    angle = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
+    rad = disk.r - depth[None, :]
+    xi = np.clip(np.floor(disk.cx + rad * np.cos(angle)[:, None]).astype(np.int64), 0, disk.width - 1)
+    yi = np.clip(np.floor(disk.cy - rad * np.sin(angle)[:, None]).astype(np.int64), 0, disk.height - 1)
+    lit = (lum[yi, xi] > DARK_RIM_LEVEL * typical) & mask[yi, xi]
+    reach = np.where(lit.any(axis=1), depth[np.argmax(lit, axis=1)], limit)
+    if float(np.median(reach)) <= RIM_BAND_PX:
+        return 0.0
+    return float(min(limit, np.percentile(reach, 90.0) + 1.0))
+
+
+def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None) -> np.ndarray:
+    """(H, W) bool: rim pixels whose values are not the sphere's shading.
+
+    With ``band_px`` given, simply the band of that width.  Otherwise (found
+    on the image): a dark ring's band (:func:`dark_ring_width`), and, within
+    ``RIM_BAND_PX`` of the rim, each pixel darker than ``AA_RATIO`` times the
+    pixel ``AA_REACH_PX`` further in along its radius, when such pixels make
+    up ``AA_RING_FRACTION`` of the outermost ring: the anti-aliased blend with
+    a dark background, which runs all round.  A clean rim, whose shading runs on smoothly, is
+    kept whole, so the opening of a clean MatCap is the paper's.
+    """
+    if band_px is not None:
+        return rim_band_mask(disk, band_px)
+    depth = rim_depth(disk)
+    mask = depth > 0.0
+    ring = dark_ring_width(lum, disk)
+    untrusted = mask & (depth <= ring)
+    near = mask & (depth <= RIM_BAND_PX)
+    jj, ii = np.nonzero(near)
+    x, y = ii + 0.5 - disk.cx, jj + 0.5 - disk.cy
+    rad = np.hypot(x, y)
+    scale = np.maximum(rad - AA_REACH_PX, 0.0) / np.maximum(rad, 1e-9)
+    xi = np.clip(np.floor(disk.cx + x * scale).astype(np.int64), 0, disk.width - 1)
+    yi = np.clip(np.floor(disk.cy + y * scale).astype(np.int64), 0, disk.height - 1)
+    dark = lum[jj, ii] < AA_RATIO * lum[yi, xi]
+    # A blend with the background darkens the whole outer ring; smooth
+    # shading darkens it only where the light falls off toward the rim.
+    outer = depth[jj, ii] <= 1.5
+    if outer.any() and dark[outer].mean() >= AA_RING_FRACTION:
+        untrusted[jj[dark], ii[dark]] = True
+    return untrusted
+
+
+def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> np.ndarray:
+    """The erosion's sources: dark specks filled by a closing, +inf on untrusted pixels and outside.
 
     ``values`` is (H, W, 3), ≥ 0.  The closing sees in-disk pixels only, so the
     outside of the disk never leaks in.
     """
     mask = disk_mask(disk)
     out = np.empty(values.shape, np.float32)
-    size = (int(speck_px), int(speck_px))
+    size = (int(SPECK_PX), int(SPECK_PX))
     for c in range(values.shape[2]):
         grown = ndimage.grey_dilation(np.where(mask, values[..., c], -np.inf), size=size, mode="constant",
                                       cval=-np.inf)
         closed = ndimage.grey_erosion(np.where(mask, grown, np.inf), size=size, mode="constant", cval=np.inf)
         speck = mask & (values[..., c] < (1.0 - SPECK_CONTRAST) * closed)
         out[..., c] = np.where(speck, closed, values[..., c])
-    untrusted = ~mask | rim_band_mask(disk, rim_band_px)
-    out[untrusted] = np.inf
+    out[~mask | untrusted] = np.inf
     return out
 
 
 def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blocks",
-             sources: str = "trusted", rim_band_px: float = RIM_BAND_PX) -> Separation:
+             sources: str = "trusted", untrusted: np.ndarray | None = None) -> Separation:
     """Split a MatCap into low- and high-frequency components (paper §4.1).
 
     Parameters
@@ -394,8 +472,9 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     sources : {"trusted", "all"}, keyword-only
         Erode over trusted sources (default; module docstring) or over every
         pixel (the paper's literal opening).
-    rim_band_px : float, keyword-only
-        Width of the untrusted rim band with ``sources="trusted"``.
+    untrusted : ndarray of bool, shape (H, W), keyword-only
+        Rim pixels left out as sources with ``sources="trusted"`` (default:
+        :func:`untrusted_rim` of the input's luminance).
 
     Returns
     -------
@@ -411,7 +490,12 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     geo = disk_geometry(disk)
     clamped = np.maximum(np.asarray(rgb, dtype=np.float32), 0.0)
     values = np.ascontiguousarray(clamped[geo.rows, geo.cols].T)
-    source = clamped if sources == "all" else trusted_sources(clamped, disk, rim_band_px=rim_band_px)
+    if sources == "all":
+        source = clamped
+    else:
+        if untrusted is None:
+            untrusted = untrusted_rim(luminance(clamped), disk)
+        source = trusted_sources(clamped, disk, untrusted)
     source_c = np.ascontiguousarray(source[geo.rows, geo.cols].T)
     t1 = time.perf_counter()
     morph = _morphology(ctx)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from clmatcap.conventions import Disk, disk_mask
-from clmatcap.decompose import NU_DIFFUSE, NU_OPENING, Settings, decompose, matcap_from_array, write_outputs
+from clmatcap.decompose import Settings, decompose, matcap_from_array, write_outputs
 from clmatcap.images import read_exr, write_exr
 from clmatcap.paraboloid import unwarp_reference
 from clmatcap.sidecar import SCHEMA_ID, read_sidecar, schema
@@ -48,16 +48,20 @@ def test_high_component_parameters_match_the_forward_model(demo, demo_decomposit
     assert np.allclose(ratio, ratio[0], rtol=0.02) and 0.9 <= ratio[0] <= 1.05
 
 
-def test_low_component_nu_is_bounded_by_the_opening(demo_decomposition):
+def test_low_component_parameters_match_the_forward_model(demo, demo_decomposition):
+    # The demo's diffuse lobe is wider than any window: the forward-model fit measures it.
+    truth = demo["params"]["low"]
     est = demo_decomposition.low.estimate
-    assert NU_OPENING <= est.nu <= NU_DIFFUSE + 1e-9
-    assert 0.0 <= est.mu <= 0.63
+    assert est.mu == pytest.approx(truth["mu"], abs=0.05)
+    assert est.nu == pytest.approx(truth["nu"], rel=0.1)
+    assert demo_decomposition.low.fit is not None and demo_decomposition.low.fit.residual < 1e-3
 
 
 def test_maps_are_the_unwarped_white_balanced_components(ctx, demo, demo_decomposition):
     dec = demo_decomposition
     for comp in dec.components:
-        ref, known = unwarp_reference(comp.balanced, demo["disk"], mu=comp.estimate.mu, size=dec.size)
+        ref, known = unwarp_reference(comp.balanced, demo["disk"], mu=comp.estimate.mu, size=dec.size,
+                                      untrusted=dec.untrusted)
         assert comp.pmap.shape == (dec.size, 2 * dec.size, 3)
         np.testing.assert_array_equal(comp.known, known)
         # where the MatCap sees, the map is its unwarp; elsewhere it is filled

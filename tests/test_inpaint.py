@@ -10,6 +10,8 @@ import time
 import numpy as np
 import pytest
 
+from clmatcap.conventions import paraboloid_directions
+
 from clmatcap import conventions, inpaint
 from clmatcap.conventions import Disk
 from clmatcap.inpaint import inpaint_blind_spot, poisson_fill, radial_guidance
@@ -206,12 +208,21 @@ def test_inpainted_map_is_whole_seamless_and_non_negative(ctx, mu):
     assert out.max() <= pmap[known].max() + 1e-6
 
 
-def test_back_half_without_known_texels_is_rejected():
-    size = 8
+def test_back_half_without_known_texels_is_reached_from_the_front():
+    # Small µ and a wide untrusted rim: only a disc around +z on the front half is known.
+    size = 32
+    j, i = np.mgrid[0:size, 0:2 * size]
+    omega = paraboloid_directions(size)
+    known = omega[..., 2] > 0.3
+    pmap = np.zeros((size, 2 * size, 3), np.float32)
+    pmap[known] = (0.5 + 0.4 * omega[known][:, :1]) * np.array([1.0, 0.5, 0.25], np.float32)
+    out = inpaint_blind_spot(pmap, known, size=size)
+    assert np.isfinite(out).all()
+    np.testing.assert_array_equal(out[known], pmap[known])
+    lo, hi = pmap[known].min(axis=0), pmap[known].max(axis=0)
+    assert (out >= lo - 1e-5).all() and (out <= hi + 1e-5).all()
     with pytest.raises(ValueError, match="no known texel"):
-        inpaint_blind_spot(np.zeros((size, 2 * size, 3), np.float32),
-                           np.concatenate([np.ones((size, size), bool), np.zeros((size, size), bool)], 1),
-                           size=size)
+        inpaint_blind_spot(pmap, np.zeros_like(known), size=size)
     with pytest.raises(ValueError, match="want a"):
         inpaint_blind_spot(np.zeros((size, size, 3), np.float32), np.ones((size, size), bool), size=size)
 

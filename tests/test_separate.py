@@ -62,7 +62,7 @@ def test_kernels_match_numpy_definition(ctx, method, size):
     _, mask = disk_normals(disk)
     for name, rgb in opening_cases(size).items():
         eroded, opened = numpy_opening(rgb, disk)
-        result = separate(ctx, rgb, disk, method=method)
+        result = separate(ctx, rgb, disk, method=method, sources="all")
         scale = max(1.0, float(rgb.max()))
         # float32 dot products of nearly orthogonal normals lose a few digits
         np.testing.assert_allclose(result.eroded[mask], eroded, rtol=2e-5, atol=1e-6 * scale, err_msg=name)
@@ -75,8 +75,8 @@ def test_blocks_equal_reference(ctx, size):
     """The default fast path gives the reference's result (≤ 1e-5 on [0, 1] values)."""
     disk = Disk.inscribed(size, size)
     for name, rgb in opening_cases(size, seed=size).items():
-        fast = separate(ctx, rgb, disk, method="blocks")
-        ref = separate(ctx, rgb, disk, method="reference")
+        fast = separate(ctx, rgb, disk, method="blocks", sources="all")
+        ref = separate(ctx, rgb, disk, method="reference", sources="all")
         scale = max(1.0, float(rgb.max()))
         assert np.abs(fast.low - ref.low).max() <= 1e-5 * scale, name
         assert np.abs(fast.eroded - ref.eroded).max() <= 1e-5 * scale, name
@@ -86,8 +86,8 @@ def test_off_centre_disk_in_non_square_image(ctx):
     disk = Disk(cx=40.5, cy=27.0, r=22.0, width=90, height=60)
     rng = np.random.default_rng(3)
     rgb = rng.random((60, 90, 3)).astype(np.float32)
-    fast = separate(ctx, rgb, disk)
-    ref = separate(ctx, rgb, disk, method="reference")
+    fast = separate(ctx, rgb, disk, sources="all")
+    ref = separate(ctx, rgb, disk, method="reference", sources="all")
     _, mask = disk_normals(disk)
     assert np.abs(fast.low - ref.low).max() <= 1e-5
     # Outside the disk nothing is computed: both components are zero there.
@@ -106,13 +106,13 @@ def test_opening_properties(ctx, seed, size, gamma, zeros):
     rgb[rng.random((size, size)) < zeros] = 0.0
     disk = Disk.inscribed(size, size)
     _, mask = disk_normals(disk)
-    result = separate(ctx, rgb, disk)
+    result = separate(ctx, rgb, disk, sources="all")
     assert (result.eroded[mask] <= rgb[mask] * (1 + 1e-6)).all()
     assert (result.low >= 0).all() and (result.high >= 0).all()
     assert (result.low[mask] <= rgb[mask]).all()
     np.testing.assert_allclose(result.low[mask] + result.high[mask], rgb[mask], rtol=1e-6, atol=1e-7)
     # The opening is idempotent: opening the low component gives it back.
-    again = separate(ctx, result.low, disk)
+    again = separate(ctx, result.low, disk, sources="all")
     np.testing.assert_allclose(again.low[mask], result.low[mask], rtol=1e-5, atol=1e-6)
 
 
@@ -120,7 +120,7 @@ def test_negative_values_are_clamped(ctx):
     disk = Disk.inscribed(32, 32)
     rgb = np.full((32, 32, 3), 0.25, dtype=np.float32)
     rgb[10, 10] = -0.0007
-    result = separate(ctx, rgb, disk)
+    result = separate(ctx, rgb, disk, sources="all")
     assert (result.low >= 0).all() and (result.high >= 0).all()
     # the clamped pixel is 0, so its whole hemisphere erodes toward it
     assert result.eroded[10, 10].max() == 0.0
