@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pyopencl as cl
+from scipy import ndimage
 
 from . import __version__
 from .conventions import Disk, disk_mask, luminance, mu_of_nu
@@ -34,7 +35,7 @@ from .inpaint import inpaint_blind_spot
 from .lobes import NU_HIGH_BOUNDS, NU_LOW_BOUNDS, LobeFit, fit_lobes, noise_sigma, outlier_mask
 from .paraboloid import unwarp_to_paraboloid
 from .quality import _WEAK_SIGNATURES, BLACK_FRACTION, BLACK_LEVEL, FIT_UNEXPLAINED_MAX, WEAK_LOW, Verdict, combine
-from .separate import METHODS, RIM_BAND_PX, rim_band_mask, separate, untrusted_rim
+from .separate import AA_RATIO, AA_RATIO_MAPS, METHODS, RIM_BAND_PX, rim_band_mask, separate, untrusted_rim
 from .sidecar import SCHEMA_ID, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,11 @@ Box = tuple[int, int, int, int]
 OPENINGS = ("robust",) + METHODS
 SIGNAL_CHOICES = ("auto",) + SIGNALS
 WORKING_SPACES = ("linear", "encoded")
+DENOISE = ("auto", "off")
+# JPEG's block noise is carried by the warp from the rim over much of the
+# back of the maps; a Gaussian of this std (pixels) removes most of it and
+# widens a lobe by (σ/r)² rad², which the estimate takes off again.
+JPEG_SIGMA_PX = 0.7
 COLORSPACES = ("auto", "srgb", "linear")
 
 
@@ -65,6 +71,8 @@ class Settings:
     :func:`clmatcap.separate.untrusted_rim`).  ``signal``: the signal of user-ROI signatures for both
     components, ``signal_low``/``signal_high`` per component (None: ``signal``).
     ``working_space``: ``linear`` light (default) or sRGB-``encoded`` values.
+    ``denoise``: ``auto`` smooths lossy (JPEG) inputs lightly before anything
+    else (:func:`denoise_lossy`), ``off`` never.
     """
 
     opening: str = "robust"
@@ -79,6 +87,7 @@ class Settings:
     signal_high: str | None = None
     rim_band: float | None = None
     working_space: str = "linear"
+    denoise: str = "auto"
 
     def __post_init__(self):
         def check(name, value, choices):
@@ -90,6 +99,7 @@ class Settings:
         check("signal_low", self.signal_low, SIGNAL_CHOICES + (None,))
         check("signal_high", self.signal_high, SIGNAL_CHOICES + (None,))
         check("working_space", self.working_space, WORKING_SPACES)
+        check("denoise", self.denoise, DENOISE)
         if self.paraboloid_size is not None and not 8 <= self.paraboloid_size <= 8192:
             raise ValueError(f"paraboloid size must be within 8..8192, got {self.paraboloid_size}")
         if self.rim_band is not None and not 0.0 <= float(self.rim_band) <= 256.0:
@@ -132,7 +142,7 @@ class Decomposition:
     high: Component
     device: str
     timings_s: dict = field(default_factory=dict)
-    untrusted: np.ndarray | None = None   # (H, W) rim pixels left out (erosion sources, maps)
+    untrusted: np.ndarray | None = None   # (H, W) rim pixels the maps leave out
 
     @property
     def components(self) -> tuple[Component, Component]:
@@ -224,6 +234,8 @@ class Trust:
     saturated: np.ndarray      # (H, W) bool: clamped LDR pixels
     outliers: np.ndarray       # (H, W) bool: isolated specks (dead pixels)
     noise: float               # robust noise level of the luminance
+    untrusted: np.ndarray | None = None   # rim pixels found untrusted (dark ring, anti-aliased blend)
+    specks: int = 0            # dark specks the opening filled
 
 
 def trust_map(rgb: np.ndarray, disk: Disk, untrusted: np.ndarray | None) -> Trust:
@@ -238,7 +250,7 @@ def trust_map(rgb: np.ndarray, disk: Disk, untrusted: np.ndarray | None) -> Trus
     inner = mask & ~band
     noise = noise_sigma(lum, inner)
     outliers = outlier_mask(lum, inner, noise)
-    return Trust(inner & ~saturated & ~outliers, band, saturated, outliers, noise)
+    return Trust(inner & ~saturated & ~outliers, band, saturated, outliers, noise, untrusted)
 
 
 def _base_color(image: np.ndarray, disk: Disk, trusted: np.ndarray) -> tuple[float, float, float]:
@@ -351,42 +363,43 @@ def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> No
     if peak <= 0.0:
         for v in verdicts.values():
             v.add("degenerate", "black_input", "the input is black: nothing to decompose")
-    elif low_peak <= 0.0:
-        if black >= BLACK_FRACTION:
-            verdicts["low"].add("suspect", "black_base",
-                                f"low component empty: the input's base is black ({100 * black:.0f}% of the disk)")
-        else:
+    elif low_peak < WEAK_LOW * peak:
+        share = f"{100 * low_peak / peak:.1f}% of the input's peak"
+        if origin == "layer":
+            verdicts["low"].add("suspect", "black_base", f"the file's diffuse layer is (nearly) black ({share})")
+        elif black >= BLACK_FRACTION:
+            verdicts["low"].add("suspect", "black_base", f"low component (nearly) empty ({share}): the input's "
+                                f"base is black ({100 * black:.0f}% of the disk)")
+        elif low_peak <= 0.0:
             verdicts["low"].add("degenerate", "empty_low",
                                 "low component empty although the input's base is not black")
-    elif origin == "opening" and low_peak < WEAK_LOW * peak:
-        verdicts["low"].add("suspect", "weak_low",
-                            f"low component nearly empty ({100 * low_peak / peak:.1f}% of the input's peak)")
+        else:
+            verdicts["low"].add("suspect", "weak_low", f"low component nearly empty ({share})")
     if peak > 0.0 and luminance(np.asarray(estimates["high"].base_color)) <= 0.0:
         verdicts["high"].add("suspect", "empty_high", "no high-frequency component: the input is smooth")
-    mask = trust.rim_band
-    inner = trust.trusted
-    if mask.any() and inner.any():
-        rim_level = float(np.median(lum[mask]))
-        if rim_level < 0.5 * float(np.median(lum[inner])):
-            verdicts["low"].add("ok", "dark_rim_excluded",
-                                "a dark rim band was left out of the erosion and filled in the maps")
-    if trust.outliers.any():
+    if trust.untrusted is not None and trust.untrusted.any():
+        verdicts["low"].add("ok", "dark_rim_excluded",
+                            f"a dark rim ({int(trust.untrusted.sum())} px) was left out of the erosion "
+                            "and filled in the maps")
+    if trust.specks:
         verdicts["low"].add("ok", "specks_filled",
-                            f"{int(trust.outliers.sum())} isolated dark or bright pixel(s) were left out")
+                            f"{trust.specks} dark speck pixel(s) (dead pixels, thin outlines) were filled "
+                            "before the erosion")
     if trust.saturated.any():
         verdicts["high"].add("ok", "clamped_highlight",
                              "the input's highlight is clamped: its core is left out of the estimate")
 
 
-def untrusted_pixels(rgb: np.ndarray, disk: Disk, settings: Settings) -> np.ndarray | None:
+def untrusted_pixels(rgb: np.ndarray, disk: Disk, settings: Settings, *, ratio: float = AA_RATIO
+                     ) -> np.ndarray | None:
     """The rim pixels left out: the band the settings give, or those found on the input.
 
     The paper's openings (``blocks``, ``reference``) trust every pixel unless
-    a band is given.
+    a band is given.  ``ratio``: see :func:`clmatcap.separate.untrusted_rim`.
     """
     if settings.rim_band is None and settings.opening in METHODS:
         return None
-    return untrusted_rim(luminance(rgb), disk, band_px=settings.rim_band)
+    return untrusted_rim(luminance(rgb), disk, band_px=settings.rim_band, ratio=ratio)
 
 
 def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings()) -> Decomposition:
@@ -413,15 +426,22 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
     timings["read"] = time.perf_counter() - t0
     disk = matcap.disk
     rgb, layers = working_values(matcap, settings.working_space)
+    sigma = _denoise_sigma(matcap, settings)
+    if sigma > 0.0 and layers is None:
+        rgb = denoise_lossy(rgb, disk, sigma)
     t = time.perf_counter()
     untrusted = untrusted_pixels(rgb, disk, settings)
-    images, origin = split_components(ctx, rgb, layers, disk, settings, untrusted)
+    images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
     timings["separate"] = time.perf_counter() - t
 
     size = settings.paraboloid_size or disk.diameter
     t = time.perf_counter()
-    trust = trust_map(rgb, disk, untrusted)
+    trust = replace(trust_map(rgb, disk, untrusted), specks=specks)
+    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS)
     estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust)
+    if sigma > 0.0:  # the blur's own variance, at the disk centre, is not the material's
+        estimates = {name: _unblurred(est, (sigma / disk.r) ** 2) for name, est in estimates.items()}
+        verdicts["high"].add("ok", "denoised", f"lossy input: smoothed by a {sigma:g} px Gaussian first")
     timings["estimate"] = time.perf_counter() - t
 
     def component_chain(name: str) -> dict:
@@ -430,7 +450,7 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
         est = estimates[name]
         t = time.perf_counter()
         white = _white_balance(images[name], est.base_color)
-        pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size, untrusted=untrusted)
+        pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size, untrusted=unseen)
         stage["unwarp"] = time.perf_counter() - t
         t = time.perf_counter()
         filled = inpaint_blind_spot(pmap, known, size=size)
@@ -450,7 +470,26 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
                   for name in ("low", "high")]
     timings["total"] = time.perf_counter() - t0
     return Decomposition(matcap=matcap, settings=settings, size=size, low=components[0], high=components[1],
-                         device=device_name(ctx), timings_s=timings, untrusted=untrusted)
+                         device=device_name(ctx), timings_s=timings, untrusted=unseen)
+
+
+def _unblurred(est: ComponentEstimate, blur: float) -> ComponentEstimate:
+    nu = max(est.nu - blur, 0.5 * est.nu)
+    return replace(est, nu=nu, mu=mu_of_nu(nu))
+
+
+def denoise_lossy(rgb: np.ndarray, disk: Disk, sigma: float) -> np.ndarray:
+    """A Gaussian blur of std ``sigma`` pixels over the disk only (normalised, so the rim keeps its level)."""
+    mask = disk_mask(disk).astype(np.float32)
+    num = ndimage.gaussian_filter(rgb * mask[..., None], (sigma, sigma, 0))
+    den = ndimage.gaussian_filter(mask, sigma)[..., None]
+    return np.where(mask[..., None] > 0, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
+
+
+def _denoise_sigma(matcap: MatCap, settings: Settings) -> float:
+    if settings.denoise == "auto" and str(matcap.source.get("format", "")).lower() in ("jpeg", "jpg"):
+        return JPEG_SIGMA_PX
+    return 0.0
 
 
 def working_values(matcap: MatCap, space: str) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
@@ -475,15 +514,19 @@ def working_values(matcap: MatCap, space: str) -> tuple[np.ndarray, tuple[np.nda
 
 
 def split_components(ctx: cl.Context, rgb: np.ndarray, layers, disk: Disk, settings: Settings,
-                     untrusted: np.ndarray | None) -> tuple[dict[str, np.ndarray], str]:
-    """The low and high components: the artist's layers as they are, or the opening's (§4.1)."""
+                     untrusted: np.ndarray | None) -> tuple[dict[str, np.ndarray], str, int]:
+    """The low and high components: the artist's layers as they are, or the opening's (§4.1).
+
+    Returns the components, their origin ("layer" or "opening") and the number
+    of dark specks the robust opening filled.
+    """
     if layers is not None and not settings.separate:
-        return {"low": layers[0], "high": np.maximum(layers[1], 0.0)}, "layer"
+        return {"low": layers[0], "high": np.maximum(layers[1], 0.0)}, "layer", 0
     method = "blocks" if settings.opening == "robust" else settings.opening
     sources = "all" if untrusted is None and settings.opening in METHODS else "trusted"
     split = separate(ctx, rgb, disk, method=method, sources=sources,
                      untrusted=untrusted if untrusted is not None else np.zeros(rgb.shape[:2], bool))
-    return {"low": split.low, "high": split.high}, "opening"
+    return {"low": split.low, "high": split.high}, "opening", split.specks
 
 
 def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_layers: bool = False) -> dict:

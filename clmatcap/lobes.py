@@ -27,8 +27,11 @@ Fit
     image noise so outliers weigh little).  Lights start at the peaks of the
     high-frequency image (the opening's high component or the artist's
     specular layer), warped with µ(ν) of the starting ν_high, plus the peak of
-    the low-frequency image; several starting ν_low are tried and the best
-    fit kept.  A component given on its own (an artist's layer) is fitted
+    the low-frequency image.  The search has many basins, so it goes in
+    steps: lights and ν_high with ν_low held (at each of ``NU_LOW_HOLDS``),
+    then, up to ``SCAN_ROUNDS`` times, a scan of ν_low on a grid with the rest
+    held and a full refinement from the best two grid points; the best fit
+    wins, and a fit at the noise floor ends the search.  A component given on its own (an artist's layer) is fitted
     with one filter.
 
 Samples
@@ -66,9 +69,12 @@ PEAK_FRACTION = 0.05
 OUTLIER_NOISE = 6.0
 NU_LOW_BOUNDS = (0.2, 2.5)
 NU_HIGH_BOUNDS = (2e-4, 0.45)
-NU_LOW_STARTS = (0.35, 0.5, 0.7, 0.9, 1.2)
+# ν_low held while the lights are placed, one after the other (the basins differ).
+NU_LOW_HOLDS = (1.0, 0.4)
+NU_LOW_GRID = 16
+SCAN_ROUNDS = 3
 MAX_EVALUATIONS = 150
-STARTS_REFINED = 3
+STARTS_REFINED = 2
 # A fit whose mean squared residual is within this factor of the noise variance is final.
 NOISE_FLOOR = 1.5
 
@@ -231,7 +237,7 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
         return None
     sigma = noise_sigma(lum, mask) if noise is None else float(noise)
     mask = mask & ~outlier_mask(lum, mask, sigma)
-    sharpest = nu_high_start if "high" in filters else NU_LOW_STARTS[0]
+    sharpest = nu_high_start if "high" in filters else NU_LOW_HOLDS[-1]
     stride_density = max(1, int(math.sqrt(mask.sum() / SAMPLES_TARGET)))
     stride_detail = max(1, int(math.sqrt(sharpest) * disk.r / SAMPLES_PER_STD))
     stride_cap = max(1, int(math.ceil(math.sqrt(mask.sum() / SAMPLES_MAX))))
@@ -315,28 +321,74 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
             jac[:, i] = (solve_design(np.hstack(ambient + cols))[1] - r0) / (step * weight_scale)
         return jac
 
-    # Several starting ν_low: the cheapest at the start are refined.
-    low_starts = NU_LOW_STARTS if "low" in filters else (None,)
     nu_h = float(np.clip(nu_high_start, *NU_HIGH_BOUNDS))
 
-    def start(nu_l) -> np.ndarray:
-        nu = np.array([nu_l if f == "low" else nu_h for f in filters])
-        return np.concatenate([unparams(nu), angles0])
-
-    ranked = sorted((start(nu_l) for nu_l in low_starts), key=lambda z: float(np.sum(residual(z) ** 2)))
-    best = None
-    for z0 in ranked[:STARTS_REFINED]:
+    def refine(z0: np.ndarray, free: np.ndarray | None = None):
+        """Levenberg-Marquardt from z0 over the free parameters (all by default)."""
+        if free is None:
+            fun, jac, x0 = residual, jacobian, z0
+        else:
+            def full(x):
+                z = z0.copy()
+                z[free] = x
+                return z
+            fun = lambda x: residual(full(x))  # noqa: E731
+            jac = lambda x: jacobian(full(x))[:, free]  # noqa: E731
+            x0 = z0[free]
         try:
-            res = optimize.least_squares(residual, z0, jac=jacobian, method="lm", x_scale="jac",
+            res = optimize.least_squares(fun, x0, jac=jac, method="lm", x_scale="jac",
                                          max_nfev=MAX_EVALUATIONS, xtol=1e-7, ftol=1e-7)
         except (ValueError, np.linalg.LinAlgError) as exc:  # degenerate design
-            log.debug("lobe fit from %s failed: %s", z0[:nfilt], exc)
-            continue
-        log.debug("start ν=%s: cost %.3g after %d evaluations", params(z0)[:nfilt], res.cost, res.nfev)
-        if best is None or res.cost < best.cost:
-            best = res
-        if 2.0 * best.cost <= NOISE_FLOOR * data.size * (sigma / weight_scale) ** 2 + 1e-9 * data.size:
-            break  # at the noise floor: no other start can do better
+            log.debug("lobe fit from %s failed: %s", params(z0)[:nfilt], exc)
+            return None
+        if free is not None:
+            res.x = full(res.x)
+        log.debug("from ν=%s: cost %.3g after %d evaluations", params(z0)[:nfilt], res.cost, res.nfev)
+        return res
+
+    def cost(z: np.ndarray) -> float:
+        return float(np.sum(residual(z) ** 2))
+
+    # The landscape has many basins (lights trade places, a wide low lobe
+    # stands in for two).  So: (1) place the lights and ν_high with ν_low held
+    # at a middling value, (2) scan ν_low on a grid with those held (each
+    # step is one non-negative solve), (3) refine everything from the best
+    # few grid points.
+    def start(nu_low: float) -> np.ndarray:
+        return np.concatenate([unparams(np.array([nu_low if f == "low" else nu_h for f in filters])), angles0])
+
+    def settled(res) -> bool:
+        return 2.0 * res.cost <= NOISE_FLOOR * data.size * (sigma / weight_scale) ** 2 + 1e-9 * data.size
+
+    if "low" not in filters:
+        best = refine(start(NU_LOW_HOLDS[0]))
+    else:
+        low = filters.index("low")
+        grid_nu = np.geomspace(NU_LOW_BOUNDS[0], NU_LOW_BOUNDS[1], NU_LOW_GRID)
+        best = None
+        for hold in NU_LOW_HOLDS:
+            placed = refine(start(hold), free=np.arange(angles0.size + nfilt) != low)
+            if placed is None:
+                continue
+            if best is None or placed.cost < best.cost:
+                best = placed
+            base = placed.x
+            for _ in range(SCAN_ROUNDS):
+                grid = []
+                for nu_l in grid_nu:
+                    z = base.copy()
+                    z[low] = unparams(np.array([nu_l if f == "low" else 0.01 for f in filters]))[low]
+                    grid.append(z)
+                improved = False
+                for z in sorted(grid, key=cost)[:STARTS_REFINED]:
+                    res = refine(z)
+                    if res is not None and res.cost < 0.999 * best.cost:
+                        best, improved = res, True
+                if not improved or settled(best):
+                    break
+                base = best.x
+            if settled(best):
+                break  # at the noise floor: no other start can do better
     if best is None:
         return None
     best.x = params(best.x)

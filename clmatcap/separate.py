@@ -75,6 +75,7 @@ DARK_RIM_MAX = 0.15      # the widest band, as a fraction of the radius
 AA_RATIO = 0.8
 AA_REACH_PX = 2.5
 AA_RING_FRACTION = 0.9
+AA_RATIO_MAPS = 0.55
 SPECK_CONTRAST = 0.25
 BLOCK = 8
 SLOTS = BLOCK * BLOCK
@@ -358,6 +359,7 @@ class Separation:
     method: str
     timings_s: dict
     sources: str = "all"
+    specks: int = 0          # dark specks filled in the erosion's sources
 
 
 def rim_depth(disk: Disk) -> np.ndarray:
@@ -403,15 +405,20 @@ def dark_ring_width(lum: np.ndarray, disk: Disk) -> float:
     return float(min(limit, np.percentile(reach, 90.0) + 1.0))
 
 
-def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None) -> np.ndarray:
+def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None,
+                  ratio: float = AA_RATIO) -> np.ndarray:
     """(H, W) bool: rim pixels whose values are not the sphere's shading.
 
     With ``band_px`` given, simply the band of that width.  Otherwise (found
     on the image): a dark ring's band (:func:`dark_ring_width`), and, within
-    ``RIM_BAND_PX`` of the rim, each pixel darker than ``AA_RATIO`` times the
-    pixel ``AA_REACH_PX`` further in along its radius, when such pixels make
-    up ``AA_RING_FRACTION`` of the outermost ring: the anti-aliased blend with
-    a dark background, which runs all round.  A clean rim, whose shading runs on smoothly, is
+    ``RIM_BAND_PX`` of the rim, each pixel darker than ``ratio`` times the
+    pixel ``AA_REACH_PX`` further in along its radius, when pixels darker than
+    ``AA_RATIO`` times it make up ``AA_RING_FRACTION`` of the outermost ring:
+    the anti-aliased blend with a dark background, which runs all round.
+    The erosion leaves out everything darker than ``AA_RATIO`` (so the low
+    component keeps its level); the maps only what is darker than
+    ``AA_RATIO_MAPS``, since a half-dark rim pixel still tells the maps more
+    about the back than the fill can.  A clean rim, whose shading runs on smoothly, is
     kept whole, so the opening of a clean MatCap is the paper's.
     """
     if band_px is not None:
@@ -427,11 +434,12 @@ def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None) 
     scale = np.maximum(rad - AA_REACH_PX, 0.0) / np.maximum(rad, 1e-9)
     xi = np.clip(np.floor(disk.cx + x * scale).astype(np.int64), 0, disk.width - 1)
     yi = np.clip(np.floor(disk.cy + y * scale).astype(np.int64), 0, disk.height - 1)
-    dark = lum[jj, ii] < AA_RATIO * lum[yi, xi]
+    inward = lum[yi, xi]
     # A blend with the background darkens the whole outer ring; smooth
     # shading darkens it only where the light falls off toward the rim.
     outer = depth[jj, ii] <= 1.5
-    if outer.any() and dark[outer].mean() >= AA_RING_FRACTION:
+    if outer.any() and (lum[jj, ii] < AA_RATIO * inward)[outer].mean() >= AA_RING_FRACTION:
+        dark = lum[jj, ii] < ratio * inward
         untrusted[jj[dark], ii[dark]] = True
     return untrusted
 
@@ -453,6 +461,12 @@ def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> np
         out[..., c] = np.where(speck, closed, values[..., c])
     out[~mask | untrusted] = np.inf
     return out
+
+
+def count_specks(values: np.ndarray, sources: np.ndarray, disk: Disk) -> int:
+    """Trusted pixels whose source value the closing raised (a dead pixel, a thin dark line)."""
+    raised = np.isfinite(sources).all(axis=-1) & (sources > values).any(axis=-1)
+    return int(np.count_nonzero(raised & disk_mask(disk)))
 
 
 def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blocks",
@@ -490,12 +504,14 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     geo = disk_geometry(disk)
     clamped = np.maximum(np.asarray(rgb, dtype=np.float32), 0.0)
     values = np.ascontiguousarray(clamped[geo.rows, geo.cols].T)
+    specks = 0
     if sources == "all":
         source = clamped
     else:
         if untrusted is None:
             untrusted = untrusted_rim(luminance(clamped), disk)
         source = trusted_sources(clamped, disk, untrusted)
+        specks = count_specks(clamped, source, disk)
     source_c = np.ascontiguousarray(source[geo.rows, geo.cols].T)
     t1 = time.perf_counter()
     morph = _morphology(ctx)
@@ -517,4 +533,5 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     high = np.where(mask[..., None], clamped - low, 0.0).astype(np.float32)
     t4 = time.perf_counter()
     timings = {"opening": t2 - t1, "layout": (t1 - t0) + (t4 - t3)}
-    return Separation(low=low, high=high, eroded=eroded, method=method, timings_s=timings, sources=sources)
+    return Separation(low=low, high=high, eroded=eroded, method=method, timings_s=timings, sources=sources,
+                      specks=specks)
