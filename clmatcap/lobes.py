@@ -62,7 +62,7 @@ from .conventions import Disk, disk_uv, mu_of_nu
 log = logging.getLogger(__name__)
 
 SAMPLES_TARGET = 3000
-SAMPLES_MAX = 6000
+SAMPLES_MAX = 4000
 SAMPLES_PER_STD = 2.5
 MAX_LIGHTS = 4
 PEAK_FRACTION = 0.05
@@ -72,7 +72,10 @@ NU_HIGH_BOUNDS = (2e-4, 0.45)
 # ν_low held while the lights are placed, one after the other (the basins differ).
 NU_LOW_HOLDS = (1.0, 0.4)
 NU_LOW_GRID = 16
-SCAN_ROUNDS = 3
+SCAN_ROUNDS = 2
+# The second hold is tried only for fits this far from exact (unexplained fraction):
+# nearer, the first basin is the model's; further, the image is not the model.
+RETRY_BAND = (1e-3, 0.05)
 MAX_EVALUATIONS = 150
 STARTS_REFINED = 2
 # A fit whose mean squared residual is within this factor of the noise variance is final.
@@ -357,6 +360,11 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
     def start(nu_low: float) -> np.ndarray:
         return np.concatenate([unparams(np.array([nu_low if f == "low" else nu_h for f in filters])), angles0])
 
+    var = float(np.var(data))
+
+    def unexplained(res) -> float:
+        return float(np.mean((residual(res.x) * weight_scale) ** 2) / var) if var > 0 else 0.0
+
     def settled(res) -> bool:
         return 2.0 * res.cost <= NOISE_FLOOR * data.size * (sigma / weight_scale) ** 2 + 1e-9 * data.size
 
@@ -387,8 +395,8 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
                 if not improved or settled(best):
                     break
                 base = best.x
-            if settled(best):
-                break  # at the noise floor: no other start can do better
+            if settled(best) or not RETRY_BAND[0] < unexplained(best) < RETRY_BAND[1]:
+                break  # at the noise floor, or so far from the model that another basin will not matter
     if best is None:
         return None
     best.x = params(best.x)
