@@ -15,6 +15,7 @@ import click
 
 from . import __version__
 from .errors import ClmatcapError
+from .options import CHOICES, RIM_BAND_MAX
 
 log = logging.getLogger("clmatcap")
 
@@ -116,8 +117,20 @@ def _given(click_ctx, name: str) -> bool:
 @click.option("-o", "--output", "outdir", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Folder for NAME.low.exr, NAME.high.exr and NAME.json.  Input folders are mirrored "
                    "below it.  Required unless the manifest names one (then this overrides it).")
-@click.option("--opening", type=click.Choice(["blocks", "reference"]), default="blocks", show_default=True,
-              help="Exact opening method: branch and bound over pixel blocks, or the O(M²) definition.")
+@click.option("--opening", type=click.Choice(CHOICES["opening"]), default="robust", show_default=True,
+              help="robust: the exact opening over trusted erosion sources (untrusted rim and dark specks "
+                   "left out); blocks: the paper's opening, exact branch and bound; reference: the paper's "
+                   "opening by its O(M²) definition.")
+@click.option("--rim-band", "rim_band", type=click.FloatRange(0, RIM_BAND_MAX), default=None, metavar="PX",
+              help="Leave this many pixels of the rim out of the erosion, the estimate and the maps.  "
+                   "Default: the dark anti-aliased or outlined rim found on the image, if any.")
+@click.option("--working-space", "working_space", type=click.Choice(CHOICES["working_space"]), default="linear",
+              show_default=True,
+              help="Decompose linear light, or sRGB-encoded values as the paper's authors did (the renderer "
+                   "decodes the sum).")
+@click.option("--denoise", type=click.Choice(CHOICES["denoise"]), default="auto", show_default=True,
+              help="auto: smooth JPEG inputs by a 0.7 px Gaussian first (its block noise would spread over "
+                   "the maps); off: never.")
 @click.option("--size", "paraboloid_size", type=click.IntRange(8, 8192), default=None,
               help="Paraboloid half size S (maps are 2S × S).  Default: the disk's diameter.")
 @click.option("--input-colorspace", "colorspace", type=click.Choice(["auto", "srgb", "linear"]),
@@ -130,8 +143,13 @@ def _given(click_ctx, name: str) -> bool:
               help="ROI for the low component's variance, X0,Y0,X1,Y1 (end exclusive); repeatable.  "
                    "Default: found automatically.")
 @click.option("--roi-high", "rois_high", type=BOX, multiple=True, help="ROI for the high component; repeatable.")
-@click.option("--signal", type=click.Choice(["auto", "value", "derivative"]), default="auto", show_default=True,
-              help="Signal whose variance signatures give ν: R, its θ-derivative R′, or the better of both.")
+@click.option("--signal", type=click.Choice(CHOICES["signal"]), default="auto", show_default=True,
+              help="Signal whose variance signatures give ν in user ROIs: R, its θ-derivative R′, or per pixel "
+                   "the one that fits the feature.")
+@click.option("--signal-low", "signal_low", type=click.Choice(CHOICES["signal_low"]), default=None,
+              help="--signal for the low component only.")
+@click.option("--signal-high", "signal_high", type=click.Choice(CHOICES["signal_high"]), default=None,
+              help="--signal for the high component only.")
 @click.option("--keep-layers", is_flag=True,
               help="Also write the MatCap-space components (NAME.low.matcap.exr, NAME.low.balanced.exr, ...).")
 @click.option("-m", "--manifest", type=click.Path(path_type=Path, dir_okay=False), default=None,
@@ -151,9 +169,9 @@ def _given(click_ctx, name: str) -> bool:
 @click.option("--report-html", "report_html", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="After the run, write the HTML library report of OUTDIR here (as `clmatcap report`).")
 @click.pass_context
-def convert(click_ctx, inputs, outdir, opening, paraboloid_size, colorspace, separate, disk,
-            rois_low, rois_high, signal, keep_layers, manifest, jobs, force, scheduler, report_path, as_json,
-            quiet, report_html):
+def convert(click_ctx, inputs, outdir, opening, rim_band, working_space, denoise, paraboloid_size, colorspace,
+            separate, disk, rois_low, rois_high, signal, signal_low, signal_high, keep_layers, manifest, jobs,
+            force, scheduler, report_path, as_json, quiet, report_html):
     """Decompose MatCap files into EXR pairs and JSON sidecars.
 
     INPUTS are files, folders (walked recursively for every image format
@@ -174,7 +192,9 @@ def convert(click_ctx, inputs, outdir, opening, paraboloid_size, colorspace, sep
     rois_low = _check_boxes(rois_low, "--roi-low")
     rois_high = _check_boxes(rois_high, "--roi-high")
     values = {"opening": opening, "paraboloid_size": paraboloid_size, "colorspace": colorspace,
-              "separate": separate, "disk": disk, "rois_low": rois_low, "rois_high": rois_high, "signal": signal}
+              "separate": separate, "disk": disk, "rois_low": rois_low, "rois_high": rois_high, "signal": signal,
+              "signal_low": signal_low, "signal_high": signal_high, "rim_band": rim_band,
+              "working_space": working_space, "denoise": denoise}
     if manifest is not None and inputs:
         raise click.UsageError("give INPUTS or --manifest, not both")
 
@@ -283,7 +303,7 @@ def _builtin_sources(outdir: Path, names):
                    "sharp-noisy-8-bit, smooth, pure-diffuse, constant).")
 @click.option("--repeats", type=click.IntRange(1, 1000), default=3, show_default=True,
               help="Timed runs per MatCap, after one warm-up run; medians are reported.")
-@click.option("--opening", type=click.Choice(["blocks", "reference"]), default="blocks", show_default=True,
+@click.option("--opening", type=click.Choice(CHOICES["opening"]), default="robust", show_default=True,
               help="Opening method, as for convert.")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of the table.")
 @click.pass_context
@@ -320,42 +340,78 @@ def bench(click_ctx, files, sizes, classes, repeats, opening, as_json):
 
 @main.command()
 @click.argument("image", type=click.Path(path_type=Path))
+@click.option("--component", type=click.Choice(["both", "low", "high"]), default="both", show_default=True,
+              help="Print both components' parameters, or one component's.")
 @click.option("--roi", "rois", type=BOX, multiple=True,
-              help="Pixel box X0,Y0,X1,Y1 (end exclusive) around a sharp feature; repeatable.  Default: automatic.")
-@click.option("--signal", type=click.Choice(["auto", "value", "derivative"]), default="auto", show_default=True)
-@click.option("--component", type=click.Choice(["full", "low", "high"]), default="full", show_default=True,
-              help="Estimate on the image as it is, or on one of its separated components.")
-@click.option("--input-colorspace", "colorspace", type=click.Choice(["auto", "srgb", "linear"]), default="auto")
+              help="Pixel box X0,Y0,X1,Y1 (end exclusive) around a sharp feature of --component low or high; "
+                   "repeatable.  Default: the forward-model fit over the whole disk.")
+@click.option("--roi-low", "rois_low", type=BOX, multiple=True, help="ROI for the low component; repeatable.")
+@click.option("--roi-high", "rois_high", type=BOX, multiple=True, help="ROI for the high component; repeatable.")
+@click.option("--signal", type=click.Choice(CHOICES["signal"]), default="auto", show_default=True,
+              help="Signal of the ROI signatures, both components.")
+@click.option("--signal-low", "signal_low", type=click.Choice(CHOICES["signal_low"]), default=None)
+@click.option("--signal-high", "signal_high", type=click.Choice(CHOICES["signal_high"]), default=None)
+@click.option("--opening", type=click.Choice(CHOICES["opening"]), default="robust", show_default=True)
+@click.option("--rim-band", "rim_band", type=click.FloatRange(0, RIM_BAND_MAX), default=None, metavar="PX")
+@click.option("--working-space", "working_space", type=click.Choice(CHOICES["working_space"]), default="linear",
+              show_default=True)
+@click.option("--denoise", type=click.Choice(CHOICES["denoise"]), default="auto", show_default=True)
+@click.option("--input-colorspace", "colorspace", type=click.Choice(CHOICES["colorspace"]), default="auto")
 @click.option("--disk", type=DISK, default=None, help="The sphere's disk in pixels, CX,CY,R.")
 @click.option("--separate", is_flag=True, help="Separate layered EXRs by the opening too.")
 @click.option("--plot", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="Draw the variance signatures (as the paper's Fig. 4) into this PNG.")
+              help="Draw the variance signatures of --component's ROIs (as the paper's Fig. 4) into this PNG.")
 @click.pass_context
-def estimate(click_ctx, image, rois, signal, component, colorspace, disk, separate, plot):
-    """Estimate a MatCap's filter parameters (α0, ν, µ) and print them as JSON."""
-    from .estimate import estimate_component
-    from .images import read_matcap
-    from .separate import separate as split
+def estimate(click_ctx, image, component, rois, rois_low, rois_high, signal, signal_low, signal_high, opening,
+             rim_band, working_space, denoise, colorspace, disk, separate, plot):
+    """Estimate a MatCap's filter parameters (α0, ν, µ) and print them as JSON.
 
-    rois = _check_boxes(rois, "--roi")
-    cl_ctx = _context(click_ctx)
-    matcap = read_matcap(image, colorspace=colorspace, disk=disk, separate=separate)
-    rgb, layers = matcap.nonnegative()
-    if component == "full":
-        target = rgb
-    elif layers is not None:
-        target = layers[0] if component == "low" else layers[1]
+    This runs exactly what ``convert`` runs before it writes maps (the same
+    separation, trusted pixels, estimator and verdicts), so for the same
+    options both give the same numbers.
+    """
+    from .decompose import Settings, analyse
+
+    if rois and component == "both":
+        raise click.UsageError("--roi needs --component low or high (or use --roi-low / --roi-high)")
+    if plot is not None and component == "both":
+        raise click.UsageError("--plot needs --component low or high")
+    rois_low = _check_boxes(rois_low + (rois if component == "low" else ()), "--roi-low")
+    rois_high = _check_boxes(rois_high + (rois if component == "high" else ()), "--roi-high")
+    if plot is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise click.UsageError("--plot needs matplotlib: pip install 'clmatcap[plot]'") from None
+    try:
+        settings = Settings(opening=opening, colorspace=colorspace, separate=separate, disk=disk,
+                            rois_low=rois_low, rois_high=rois_high, signal=signal, signal_low=signal_low,
+                            signal_high=signal_high, rim_band=rim_band, working_space=working_space,
+                            denoise=denoise)
+        result = analyse(_context(click_ctx), image, settings=settings)
+    except ValueError as exc:
+        raise ClmatcapError(f"{image}: {exc}") from None
+
+    def one(name: str) -> dict:
+        data = result.estimates[name].to_json()
+        data["estimator"] = "signatures" if result.estimates[name].signal in ("value", "derivative") else "fit"
+        data["quality"] = result.verdicts[name].to_json()
+        return data
+
+    header = {"image": str(image), "disk": result.matcap.disk.as_dict(), "origin": result.origin}
+    if component == "both":
+        from .quality import combine
+        data = {**header, "low": one("low"), "high": one("high"), "quality": combine(result.verdicts)}
     else:
-        parts = split(cl_ctx, rgb, matcap.disk)
-        target = parts.low if component == "low" else parts.high
-    result = estimate_component(cl_ctx, target, matcap.disk, rois=[list(b) for b in rois] or None,
-                                signal=signal)
-    data = result.to_json()
-    data.update({"image": str(image), "component": component, "disk": matcap.disk.as_dict()})
+        data = {**one(component), **header, "component": component}
     click.echo(json.dumps(data, indent=2))
     if plot is not None:
+        est = result.estimates[component]
+        if est.signatures is None:
+            raise ClmatcapError(f"{image}: no signatures to draw: the {component} component's ν comes from the "
+                                "forward-model fit; give --roi to measure signatures")
         from .plot import plot_signatures
-        plot_signatures(result, plot, title=f"{image.name} ({component})")
+        plot_signatures(est, plot, title=f"{image.name} ({component})")
         log.info("signatures drawn in %s", plot)
 
 

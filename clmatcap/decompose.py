@@ -17,7 +17,6 @@ from __future__ import annotations
 import hashlib
 import logging
 from concurrent.futures import ThreadPoolExecutor
-import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -34,6 +33,7 @@ from .images import MatCap, read_matcap, srgb_encode, write_exr, write_image
 from .inpaint import inpaint_blind_spot
 from .lobes import NU_HIGH_BOUNDS, NU_LOW_BOUNDS, LobeFit, fit_lobes, noise_sigma, outlier_mask
 from .paraboloid import unwarp_to_paraboloid
+from .options import CHOICES, RIM_BAND_MAX
 from .quality import _WEAK_SIGNATURES, BLACK_FRACTION, BLACK_LEVEL, FIT_UNEXPLAINED_MAX, WEAK_LOW, Verdict, combine
 from .separate import AA_RATIO, AA_RATIO_MAPS, METHODS, RIM_BAND_PX, rim_band_mask, separate, untrusted_rim
 from .sidecar import SCHEMA_ID, write_json_atomic
@@ -47,16 +47,10 @@ CONVENTION = ("view space +x right, +y up, +z toward the viewer; texel (i, j) of
               "(divided by base_color); render: base_color * map(warp(n, mu))")
 Box = tuple[int, int, int, int]
 
-
-OPENINGS = ("robust",) + METHODS
-SIGNAL_CHOICES = ("auto",) + SIGNALS
-WORKING_SPACES = ("linear", "encoded")
-DENOISE = ("auto", "off")
 # JPEG's block noise is carried by the warp from the rim over much of the
 # back of the maps; a Gaussian of this std (pixels) removes most of it and
 # widens a lobe by (σ/r)² rad², which the estimate takes off again.
 JPEG_SIGMA_PX = 0.7
-COLORSPACES = ("auto", "srgb", "linear")
 
 
 @dataclass(frozen=True)
@@ -90,20 +84,14 @@ class Settings:
     denoise: str = "auto"
 
     def __post_init__(self):
-        def check(name, value, choices):
-            if value not in choices:
-                raise ValueError(f"{name} must be one of {', '.join(map(str, choices))}, got {value!r}")
-        check("opening", self.opening, OPENINGS)
-        check("colorspace", self.colorspace, COLORSPACES)
-        check("signal", self.signal, SIGNAL_CHOICES)
-        check("signal_low", self.signal_low, SIGNAL_CHOICES + (None,))
-        check("signal_high", self.signal_high, SIGNAL_CHOICES + (None,))
-        check("working_space", self.working_space, WORKING_SPACES)
-        check("denoise", self.denoise, DENOISE)
+        for name, choices in CHOICES.items():
+            value = getattr(self, name)
+            if value not in choices and not (value is None and name in ("signal_low", "signal_high")):
+                raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
         if self.paraboloid_size is not None and not 8 <= self.paraboloid_size <= 8192:
             raise ValueError(f"paraboloid size must be within 8..8192, got {self.paraboloid_size}")
-        if self.rim_band is not None and not 0.0 <= float(self.rim_band) <= 256.0:
-            raise ValueError(f"rim band must be within 0..256 px, got {self.rim_band}")
+        if self.rim_band is not None and not 0.0 <= float(self.rim_band) <= RIM_BAND_MAX:
+            raise ValueError(f"rim band must be within 0..{RIM_BAND_MAX:g} px, got {self.rim_band}")
 
     def signal_of(self, component: str) -> str:
         """The signature signal of ``component`` ("low" or "high")."""
@@ -402,6 +390,54 @@ def untrusted_pixels(rgb: np.ndarray, disk: Disk, settings: Settings, *, ratio: 
     return untrusted_rim(luminance(rgb), disk, band_px=settings.rim_band, ratio=ratio)
 
 
+@dataclass
+class Analysis:
+    """The input split and measured (§3, §4.1): everything before the maps."""
+
+    matcap: MatCap
+    rgb: np.ndarray                       # the input in the working space, ≥ 0 (denoised if lossy)
+    images: dict[str, np.ndarray]         # "low", "high" components
+    origin: str                           # "opening" or "layer"
+    estimates: dict[str, ComponentEstimate]
+    verdicts: dict[str, Verdict]
+    fits: dict[str, LobeFit]
+    unseen: np.ndarray | None             # rim pixels the maps leave out
+
+
+def analyse(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings(),
+            timings: dict | None = None) -> Analysis:
+    """Read, separate and estimate one MatCap: the one path ``convert`` and ``estimate`` share.
+
+    ``timings``, when given, receives the ``read``, ``separate`` and
+    ``estimate`` stage times.
+    """
+    timings = {} if timings is None else timings
+    t = time.perf_counter()
+    if not isinstance(matcap, MatCap):
+        matcap = read_matcap(matcap, colorspace=settings.colorspace, disk=settings.disk,
+                             separate=settings.separate)
+    timings["read"] = time.perf_counter() - t
+    disk = matcap.disk
+    rgb, layers = working_values(matcap, settings.working_space)
+    sigma = _denoise_sigma(matcap, settings)
+    if sigma > 0.0 and layers is None:
+        rgb = denoise_lossy(rgb, disk, sigma)
+    t = time.perf_counter()
+    untrusted = untrusted_pixels(rgb, disk, settings)
+    images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
+    timings["separate"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    trust = replace(trust_map(rgb, disk, untrusted), specks=specks)
+    estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust)
+    if sigma > 0.0:  # the blur's own variance, at the disk centre, is not the material's
+        estimates = {name: _unblurred(est, (sigma / disk.r) ** 2) for name, est in estimates.items()}
+        verdicts["high"].add("ok", "denoised", f"lossy input: smoothed by a {sigma:g} px Gaussian first")
+    timings["estimate"] = time.perf_counter() - t
+    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS)
+    return Analysis(matcap, rgb, images, origin, estimates, verdicts, fits, unseen)
+
+
 def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings()) -> Decomposition:
     """Decompose one MatCap into two white-balanced dual paraboloid maps.
 
@@ -419,30 +455,11 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
     Decomposition
     """
     t0 = time.perf_counter()
-    timings = {}
-    if not isinstance(matcap, MatCap):
-        matcap = read_matcap(matcap, colorspace=settings.colorspace, disk=settings.disk,
-                             separate=settings.separate)
-    timings["read"] = time.perf_counter() - t0
-    disk = matcap.disk
-    rgb, layers = working_values(matcap, settings.working_space)
-    sigma = _denoise_sigma(matcap, settings)
-    if sigma > 0.0 and layers is None:
-        rgb = denoise_lossy(rgb, disk, sigma)
-    t = time.perf_counter()
-    untrusted = untrusted_pixels(rgb, disk, settings)
-    images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
-    timings["separate"] = time.perf_counter() - t
-
+    timings: dict = {}
+    analysis = analyse(ctx, matcap, settings=settings, timings=timings)
+    matcap, disk, images, estimates = analysis.matcap, analysis.matcap.disk, analysis.images, analysis.estimates
     size = settings.paraboloid_size or disk.diameter
-    t = time.perf_counter()
-    trust = replace(trust_map(rgb, disk, untrusted), specks=specks)
-    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS)
-    estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust)
-    if sigma > 0.0:  # the blur's own variance, at the disk centre, is not the material's
-        estimates = {name: _unblurred(est, (sigma / disk.r) ** 2) for name, est in estimates.items()}
-        verdicts["high"].add("ok", "denoised", f"lossy input: smoothed by a {sigma:g} px Gaussian first")
-    timings["estimate"] = time.perf_counter() - t
+    unseen = analysis.unseen
 
     def component_chain(name: str) -> dict:
         """§4.2 for one component, timed stage by stage."""
@@ -464,9 +481,10 @@ def decompose(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Setting
     for stage in ("unwarp", "inpaint"):
         timings[stage] = max(chain["timings"][stage] for chain in chains.values())
 
-    components = [Component(name=name, origin=origin, image=images[name], estimate=estimates[name],
+    components = [Component(name=name, origin=analysis.origin, image=images[name], estimate=estimates[name],
                             balanced=chains[name]["balanced"], pmap=chains[name]["pmap"],
-                            known=chains[name]["known"], quality=verdicts[name], fit=fits.get(name))
+                            known=chains[name]["known"], quality=analysis.verdicts[name],
+                            fit=analysis.fits.get(name))
                   for name in ("low", "high")]
     timings["total"] = time.perf_counter() - t0
     return Decomposition(matcap=matcap, settings=settings, size=size, low=components[0], high=components[1],

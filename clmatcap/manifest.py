@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ClmatcapError
+from .options import CHOICES, RIM_BAND_MAX
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -49,13 +50,12 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 #: Settings keys a manifest may set, in [defaults] and in [[file]] tables.
-SETTING_KEYS = ("paraboloid_size", "opening", "colorspace", "signal", "separate", "disk",
-                "rois_low", "rois_high")
+SETTING_KEYS = ("paraboloid_size", "opening", "colorspace", "signal", "signal_low", "signal_high", "separate",
+                "disk", "rois_low", "rois_high", "rim_band", "working_space", "denoise")
 TOP_KEYS = ("description", "output", "inputs", "exclude", "builtin", "defaults", "file")
 DEFAULT_KEYS = SETTING_KEYS + ("keep_layers",)
 FILE_KEYS = ("path", "skip", "note") + SETTING_KEYS
-_CHOICES = {"opening": ("blocks", "reference"), "colorspace": ("auto", "srgb", "linear"),
-            "signal": ("auto", "value", "derivative")}
+_CHOICES = CHOICES
 _GLOB_CHARS = re.compile(r"[*?\[]")
 
 
@@ -313,6 +313,12 @@ class _Checker:
             if value not in _CHOICES[key]:
                 raise bad("one of " + ", ".join(repr(c) for c in _CHOICES[key]))
             return value
+        if key == "rim_band":
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise bad("a number of pixels")
+            if not 0 <= value <= RIM_BAND_MAX:
+                raise bad(f"within 0..{RIM_BAND_MAX:g}")
+            return float(value)
         if key in ("separate", "keep_layers", "skip"):
             if not isinstance(value, bool):
                 raise bad("true or false")

@@ -28,6 +28,7 @@ import pyopencl as cl
 from .appearance import Appearance, Layer, lookup_reference
 from .conventions import Disk, disk_normals, theta_phi, warp
 from .device import get_program, get_queue, round_up, to_device
+from .images import srgb_decode
 
 log = logging.getLogger(__name__)
 
@@ -175,6 +176,10 @@ def _launch(ctx: cl.Context, appearance: Appearance, *, width: int, height: int,
     global_size = (round_up(width, LOCAL_SIZE[0]), round_up(height, LOCAL_SIZE[1]))
     cl.enqueue_nd_range_kernel(queue, kernel, global_size, LOCAL_SIZE)
     cl.enqueue_copy(queue, out, out_buf)
+    if appearance.sidecar.get("working_space") == "encoded":
+        # Decomposed in sRGB-encoded values: the sum of the components is an
+        # encoded colour, decoded once here (sidecar ``working_space``).
+        out[..., :3] = srgb_decode(np.maximum(out[..., :3], 0.0))
     return out
 
 
