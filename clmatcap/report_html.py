@@ -7,9 +7,16 @@ it (an SVG overlay, in the input's pixel coordinates: low ROIs amber, high
 ROIs cyan), the low and the high component (each layer rendered alone, §5),
 the two white-balanced dual paraboloid maps (§4.2), a re-render with the
 lighting rotated (default y = 60°, §5.1), ν, µ and α0 swatches of both
-components, the conversion time and the warnings.  The table sorts by ν (low
-or high), µ, time or name with plain JavaScript; failures found in run
-reports are listed with their reasons.
+components, the conversion time and the warnings, and a quality badge (ok,
+suspect, degenerate: the sidecar's ``quality``, ok when it has none) with its
+hints.  The header counts the suspect and degenerate rows.  The table sorts
+by name, quality (worst first), ν (low or high), µ or time with plain
+JavaScript; failures found in run reports are listed with their reasons.
+
+Sidecars and run reports are untrusted input: every string from them is
+HTML-escaped and only finite numbers reach the SVG overlay's attributes.
+The page is written to a new, randomly named temporary file (O_EXCL) and
+renamed into place.
 
 Thumbnails are 8-bit sRGB PNGs, clipped to [0, 1], either in a folder beside
 the page (``report_files/``, the default: the page stays small for 1,000
@@ -40,6 +47,7 @@ import numpy as np
 
 from .appearance import Appearance
 from .images import srgb_encode, write_image
+from .sidecar import VERDICTS, quality_of, reason_text, write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -185,15 +193,15 @@ def _read_source(row: Row) -> np.ndarray | None:
     from .errors import InputError
     from .images import read_matcap
 
-    source = row.data.get("source") or {}
-    path = Path(source.get("path", ""))
+    source = _dict(row.data.get("source"))
+    path = Path(str(source.get("path", "")))
     if not path.is_absolute():
         path = (row.sidecar.parent / path) if (row.sidecar.parent / path).is_file() else path
     if not source.get("path") or not path.is_file():
         row.error = f"input {source.get('path')!r} not found: no input thumbnail"
         return None
-    disk = row.data.get("disk") or {}
-    settings = row.data.get("settings") or {}
+    disk = _dict(row.data.get("disk"))
+    settings = _dict(row.data.get("settings"))
     colorspace = settings.get("colorspace") if settings.get("colorspace") in ("srgb", "linear") else "auto"
     try:
         matcap = read_matcap(path, colorspace=colorspace,
@@ -205,28 +213,46 @@ def _read_source(row: Row) -> np.ndarray | None:
 
 
 # ------------------------------------------------------------------------------------------ HTML
+# Everything below that comes from a sidecar or a run report is untrusted: strings go through
+# html.escape (quote=True: also safe inside attributes), numbers through _finite before they
+# reach an attribute, and a value of the wrong type is dropped, never printed raw.
+
+def _dict(value) -> dict:
+    return value if isinstance(value, dict) else {}
+
+
+def _list(value) -> list:
+    return value if isinstance(value, list) else []
+
+
+def _esc(value) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _finite(value) -> float | None:
+    """A finite float, or None for anything else (strings included: "1e3" is a string, not a number)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return None
+    v = float(value)
+    return v if np.isfinite(v) else None
+
 
 def _fmt(value, digits: int = 4) -> str:
-    try:
-        v = float(value)
-        return "0" if abs(v) < 1e-9 else f"{v:.{digits}g}"  # µ(ν) clamped at 0 comes out as ~1e-16
-    except (TypeError, ValueError):
+    v = _finite(value)
+    if v is None:
         return "—"
+    return "0" if abs(v) < 1e-9 else f"{v:.{digits}g}"  # µ(ν) clamped at 0 comes out as ~1e-16
 
 
 def _number(value) -> str:
     """A sort key for data-* attributes: the number, or an empty string (sorted last)."""
-    try:
-        v = float(value)
-        return repr(v) if np.isfinite(v) else ""
-    except (TypeError, ValueError):
-        return ""
+    v = _finite(value)
+    return "" if v is None else repr(v)
 
 
 def _swatch(base_color) -> str:
-    try:
-        rgb = [float(c) for c in base_color]
-    except (TypeError, ValueError):
+    rgb = [_finite(c) for c in _list(base_color)]
+    if len(rgb) != 3 or None in rgb:
         return ""
     peak = max(rgb)
     shown = [c / peak for c in rgb] if peak > 1 else rgb  # keep the hue of an HDR α0
@@ -245,48 +271,61 @@ def _img(url: str | None, w: int, h: int, alt: str) -> str:
 
 def _input_cell(row: Row, thumb: int) -> str:
     url = row.images.get("input")
-    source = row.data.get("source") or {}
-    sw, sh = int(source.get("width") or 0), int(source.get("height") or 0)
-    if not url or not sw or not sh:
+    source = _dict(row.data.get("source"))
+    sw, sh = _finite(source.get("width")), _finite(source.get("height"))
+    if not url or not sw or not sh or sw < 1 or sh < 1:
         return f"<td>{_img(url, thumb, thumb, 'input')}</td>"
+    sw, sh = int(sw), int(sh)
     scale = thumb / max(sw, sh)
     w, h = max(1, round(sw * scale)), max(1, round(sh * scale))
     shapes = []
-    disk = row.data.get("disk") or {}
-    if "r" in disk:
-        shapes.append(f'<circle cx="{disk["cx"]}" cy="{disk["cy"]}" r="{disk["r"]}" class="disk"/>')
+    # Only finite numbers go into the SVG's attributes: a disk or box with anything else is not drawn.
+    disk = _dict(row.data.get("disk"))
+    cx, cy, r = (_finite(disk.get(k)) for k in ("cx", "cy", "r"))
+    if None not in (cx, cy, r) and r > 0:
+        shapes.append(f'<circle cx="{cx!r}" cy="{cy!r}" r="{r!r}" class="disk"/>')
     for comp in ("low", "high"):
-        for box in ((row.data.get("components") or {}).get(comp) or {}).get("rois") or []:
-            try:
-                x0, y0, x1, y1 = (float(v) for v in box)
-            except (TypeError, ValueError):
+        for box in _list(_dict(_dict(row.data.get("components")).get(comp)).get("rois")):
+            corners = [_finite(v) for v in _list(box)]
+            if len(corners) != 4 or None in corners:
                 continue
+            x0, y0, x1, y1 = corners
             shapes.append(f'<rect x="{x0}" y="{y0}" width="{x1 - x0}" height="{y1 - y0}" class="roi-{comp}"/>')
     svg = (f'<svg viewBox="0 0 {sw} {sh}" width="{w}" height="{h}" preserveAspectRatio="none" '
            f'style="--px:{max(sw, sh) / thumb:.4g}">{"".join(shapes)}</svg>')
     return f'<td><div class="in">{_img(url, w, h, "input")}{svg}</div></td>'
 
 
+def _quality_cell(quality: dict) -> str:
+    """The verdict badge and its hints; the verdict is one of VERDICTS (quality_of sees to it)."""
+    verdict = quality["verdict"]
+    hints = "".join(f'<li title="{_esc(r["code"])}">{_esc(reason_text(r))}</li>' for r in quality["reasons"])
+    return (f'<td class="quality"><span class="badge {verdict}">{verdict}</span>'
+            + (f"<ul>{hints}</ul>" if hints else "") + "</td>")
+
+
 def _row_html(row: Row, thumb: int) -> str:
-    comps = row.data.get("components") or {}
-    low, high = comps.get("low") or {}, comps.get("high") or {}
-    total = (row.data.get("timings_s") or {}).get("total")
-    warnings = [str(w) for w in row.data.get("warnings") or []]
+    comps = _dict(row.data.get("components"))
+    low, high = _dict(comps.get("low")), _dict(comps.get("high"))
+    total = _dict(row.data.get("timings_s")).get("total")
+    quality = quality_of(row.data)
+    warnings = [str(w) for w in _list(row.data.get("warnings"))]
     for name, comp in (("low", low), ("high", high)):
-        warnings += [f"{name}: {w}" for w in comp.get("warnings") or []]
+        warnings += [f"{name}: {w}" for w in _list(comp.get("warnings"))]
     if row.error:
         warnings.append(row.error)
-    attrs = (f'data-name="{html.escape(row.name.lower(), quote=True)}" data-nu-low="{_number(low.get("nu"))}" '
+    attrs = (f'data-name="{_esc(row.name.lower())}" data-nu-low="{_number(low.get("nu"))}" '
              f'data-nu-high="{_number(high.get("nu"))}" data-mu-high="{_number(high.get("mu"))}" '
-             f'data-time="{_number(total)}"')
+             f'data-time="{_number(total)}" data-verdict="{VERDICTS.index(quality["verdict"])}"')
     params = "".join(
         f'<div class="p"><b>{name}</b> {_swatch(c.get("base_color"))} ν {_fmt(c.get("nu"))} · µ {_fmt(c.get("mu"))}'
         f"</div>" for name, c in (("low", low), ("high", high)))
-    warn = "".join(f"<li>{html.escape(w)}</li>" for w in warnings)
+    warn = "".join(f"<li>{_esc(w)}</li>" for w in warnings)
     half = thumb // 2
     return (f"<tr {attrs}>"
-            f'<td class="name"><div>{html.escape(row.name)}</div>'
-            f'<small>{html.escape(str((row.data.get("source") or {}).get("path", "")))}</small></td>'
+            f'<td class="name"><div>{_esc(row.name)}</div>'
+            f'<small>{_esc(_dict(row.data.get("source")).get("path", ""))}</small></td>'
+            + _quality_cell(quality)
             + _input_cell(row, thumb)
             + f"<td>{_img(row.images.get('low'), thumb, thumb, 'low component')}</td>"
             + f"<td>{_img(row.images.get('high'), thumb, thumb, 'high component')}</td>"
@@ -321,6 +360,10 @@ vertical-align:-2px;border:1px solid #0008;margin:0 4px}
 .in circle{stroke:#ffffff55}.roi-low{stroke:#f0b429}.roi-high{stroke:#33d1ff}
 .legend span{margin-right:14px}.failures{background:#2a1c1c;border:1px solid #5a2a2a;border-radius:6px;
 padding:10px 16px;margin-top:16px}.failures li{margin:3px 0}.failures code{color:#ffb4b4}
+.quality{max-width:220px}.quality ul{margin:4px 0 0;padding-left:16px;font-size:12px;overflow-wrap:anywhere}
+.badge{display:inline-block;padding:1px 7px;border-radius:9px;font-size:12px;font-weight:600}
+.badge.ok{background:#1f3a27;color:#8fe0a6}.badge.suspect{background:#4a3a12;color:#f7c873}
+.badge.degenerate{background:#5a2323;color:#ffb4b4}
 #selftest-result{display:none}
 """
 
@@ -338,7 +381,7 @@ _PAGE_JS = """
 var body=document.querySelector('#rows');
 document.querySelectorAll('th button[data-key]').forEach(function(b){
  b.addEventListener('click',function(){
-  var key=b.dataset.key,dir=b.dataset.dir==='asc'?'desc':'asc';
+  var key=b.dataset.key,dir=b.dataset.dir?(b.dataset.dir==='asc'?'desc':'asc'):(b.dataset.first||'asc');
   document.querySelectorAll('th button').forEach(function(o){delete o.dataset.dir;});
   b.dataset.dir=dir;var sign=dir==='asc'?1:-1;
   var rows=Array.prototype.slice.call(body.rows);
@@ -358,8 +401,11 @@ if(location.hash==='#selftest'){
   var out=document.getElementById('selftest-result');
   var sortBy=document.querySelector('th button[data-key=nuLow]');sortBy.click();
   var sorted=Array.prototype.map.call(body.rows,function(r){return r.dataset.nuLow;});
+  var dir=sortBy.dataset.dir,byVerdict=document.querySelector('th button[data-key=verdict]');byVerdict.click();
+  var verdicts=Array.prototype.map.call(body.rows,function(r){return r.dataset.verdict;});
   out.textContent=JSON.stringify({images:imgs.length,rows:body.rows.length,broken:broken,
-   pending:pending.length,errors:window.__errors,sorted_nu_low:sorted,sort_dir:sortBy.dataset.dir});
+   pending:pending.length,errors:window.__errors,sorted_nu_low:sorted,sort_dir:dir,
+   sorted_verdict:verdicts,verdict_dir:byVerdict.dataset.dir});
   out.setAttribute('data-done','1');
  })();
 }
@@ -367,13 +413,20 @@ if(location.hash==='#selftest'){
 """
 
 
+def _report_files(reports: list[dict]):
+    """The file entries of run reports, skipping anything that is not an object."""
+    for rep in reports:
+        for f in _list(_dict(rep).get("files")):
+            if isinstance(f, dict):
+                yield f
+
+
 def _failures_html(reports: list[dict]) -> str:
     items = []
-    for rep in reports:
-        for f in rep.get("files") or []:
-            if f.get("status") in ("failed", "not_started"):
-                items.append(f'<li><code>{html.escape(str(f.get("source")))}</code>: {html.escape(f.get("status"))}'
-                             f'{" — " + html.escape(str(f.get("reason"))) if f.get("reason") else ""}</li>')
+    for f in _report_files(reports):
+        if f.get("status") in ("failed", "not_started"):
+            items.append(f'<li><code>{_esc(f.get("source"))}</code>: {_esc(f.get("status"))}'
+                         f'{" — " + _esc(f.get("reason")) if f.get("reason") else ""}</li>')
     if not items:
         return ""
     return (f'<section class="failures"><h2>Failures ({len(items)})</h2><ul>{"".join(items)}</ul></section>')
@@ -382,11 +435,15 @@ def _failures_html(reports: list[dict]) -> str:
 def render_page(rows: list[Row], reports: list[dict], *, title: str, thumb: int = THUMB, rotate: str = "y=60") -> str:
     """The page's HTML text for prepared rows (their ``images`` filled) and run reports."""
     converted = sum(1 for r in rows)
-    failed = sum(1 for rep in reports for f in rep.get("files") or [] if f.get("status") == "failed")
-    times = [float((r.data.get("timings_s") or {}).get("total") or 0.0) for r in rows]
-    summary = (f"{converted} MatCap(s)" + (f", {failed} failure(s)" if failed else "")
+    failed = sum(1 for f in _report_files(reports) if f.get("status") == "failed")
+    verdicts = [quality_of(r.data)["verdict"] for r in rows]
+    flagged = "".join(f", {verdicts.count(v)} {v}" for v in ("suspect", "degenerate") if v in verdicts)
+    times = [_finite(_dict(r.data.get("timings_s")).get("total")) or 0.0 for r in rows]
+    summary = (f"{converted} MatCap(s)" + flagged + (f", {failed} failure(s)" if failed else "")
                + (f", {sum(times):.1f} s of conversion" if rows else ""))
-    head = ('<tr><th><button data-key="name">MatCap</button></th><th>input · disk · ROIs</th><th>low</th>'
+    head = ('<tr><th><button data-key="name">MatCap</button></th>'
+            '<th><button data-key="verdict" data-first="desc">quality</button></th>'
+            '<th>input · disk · ROIs</th><th>low</th>'
             '<th>high</th><th>maps (low, high)</th>'
             f'<th>rotated {html.escape(rotate)}°</th><th><button data-key="nuLow">ν low</button> · '
             '<button data-key="nuHigh">ν high</button> · <button data-key="muHigh">µ high</button></th>'
@@ -460,18 +517,23 @@ def write_html_report(ctx, outdir: str | Path, output: str | Path, *, run_report
         rel = sidecar.relative_to(outdir).with_suffix("").as_posix()
         try:
             app = Appearance.load(sidecar)
-        except InputError as exc:
-            log.warning("%s", exc)
-            reports.append({"files": [{"source": str(sidecar), "status": "failed", "reason": str(exc)}]})
+        except (InputError, ValueError, TypeError) as exc:  # ValueError: a base colour that is not numbers
+            reason = str(exc) if isinstance(exc, InputError) else f"{sidecar}: {exc}"  # InputError names the file
+            log.warning("%s", reason)
+            reports.append({"files": [{"source": str(sidecar), "status": "failed", "reason": reason}]})
             continue
         row = Row(name=rel, sidecar=sidecar, data=app.sidecar)
-        _thumbnails(ctx, app, row, images, thumb=thumb, rotate=rotate)
+        try:
+            _thumbnails(ctx, app, row, images, thumb=thumb, rotate=rotate)
+        except Exception as exc:  # noqa: BLE001 - one bad sidecar (a base colour of the wrong type...) never stops the page
+            log.warning("%s: no thumbnails: %s", sidecar, exc)
+            row.error = f"no thumbnails: {type(exc).__name__}: {exc}"
         rows.append(row)
     page = render_page(rows, reports, title=title or f"clmatcap report: {outdir.name or outdir}", thumb=thumb,
                        rotate=rotate)
-    tmp = output.with_name(f".{output.name}.tmp")
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, output)
+    # A new temporary file (O_EXCL, random name) renamed onto the page: nothing planted beside
+    # the page, a symlink at an old fixed temporary name included, is written through.
+    write_text_atomic(output, page)
     log.info("%s: %d row(s), %d run report(s), %.2f s", output, len(rows), len(reports), time.perf_counter() - t0)
     return output
 

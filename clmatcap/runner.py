@@ -24,7 +24,9 @@ The stages of a batch run (``clmatcap convert``):
    context and compiles its programs once and keeps them), or a Dask
    cluster (:class:`DaskExecutor`).  All run the same :func:`convert_task`,
    so the outputs and the report do not depend on the executor.
-5. **Report** (:func:`build_report`, :func:`summary_table`).
+5. **Report** (:func:`build_report`, :func:`summary_table`), with each
+   file's quality verdict (ok, suspect, degenerate) from its sidecar —
+   skipped files' too — and one log line per suspect or degenerate file.
 
 Safety: every output is written under a temporary name and renamed, the
 sidecar last, so a killed run leaves complete files or none; temporary files
@@ -61,6 +63,7 @@ from pathlib import Path
 from . import __version__
 from .errors import ClmatcapError
 from .manifest import has_glob, normalise
+from .sidecar import normal_quality, quality_line, quality_of
 
 log = logging.getLogger(__name__)
 
@@ -532,7 +535,8 @@ def convert_task(task: Task) -> dict:
     -------
     dict
         ``status`` ("converted" or "failed"), ``reason``, ``timings_s``,
-        ``components`` (ν, µ, α0 of low and high), ``device``, ``warnings``.
+        ``components`` (ν, µ, α0 of low and high), ``device``, ``warnings``,
+        ``quality`` (the sidecar's, :func:`clmatcap.sidecar.quality_of`).
     """
     from .decompose import decompose, write_outputs
     from .device import get_context
@@ -558,7 +562,7 @@ def convert_task(task: Task) -> dict:
                 return {"status": "failed", "reason": _one_line(f"internal error: {type(exc).__name__}: {exc}")}
     return {"status": "converted", "reason": None, "timings_s": sidecar["timings_s"],
             "components": _components(sidecar), "device": sidecar["device"],
-            "warnings": list(sidecar.get("warnings", []))}
+            "warnings": list(sidecar.get("warnings", [])), "quality": quality_of(sidecar)}
 
 
 def _die_with_parent(parent: int) -> None:
@@ -948,11 +952,25 @@ class Outcome:
     components: dict | None = None
     device: str | None = None
     warnings: list = field(default_factory=list)
+    quality: dict | None = None   # the sidecar's verdict; None without a sidecar (failed, not started)
 
 
 def _from_sidecar(job: Job, sidecar: dict, reason: str) -> Outcome:
+    # A skipped file still counts in the run's suspect/degenerate totals: its existing sidecar says.
     return Outcome(job, "skipped", reason, None, _components(sidecar), sidecar.get("device"),
-                   list(sidecar.get("warnings", [])))
+                   list(sidecar.get("warnings", [])), quality_of(sidecar))
+
+
+def _log_quality(outcome: Outcome) -> None:
+    """One line for a suspect or degenerate file: ``FILE: suspect: low: <hint>; high: <hint>``.
+
+    Not a per-file record (``_PER_FILE``): it shows beside a progress bar too.
+    Degenerate is a warning, so ``-q`` shows it; suspect is INFO.
+    """
+    quality = outcome.quality
+    if quality and quality["verdict"] != "ok":
+        level = logging.WARNING if quality["verdict"] == "degenerate" else logging.INFO
+        log.log(level, "%s: %s", outcome.job.source, quality_line(quality))
 
 
 def run_jobs(jobs: list[Job], executor_factory, *, force: bool = False, progress: Progress | None = None,
@@ -1001,6 +1019,7 @@ def run_jobs(jobs: list[Job], executor_factory, *, force: bool = False, progress
                      extra=_PER_FILE)
         else:
             log.info("[%d/%d] skipped %s: %s", counter, total, job.source, outcome.reason, extra=_PER_FILE)
+        _log_quality(outcome)
         if progress is not None:
             progress.update(done=1, failed=int(outcome.status == "failed"), worked=int(worked))
 
@@ -1061,8 +1080,10 @@ def run_jobs(jobs: list[Job], executor_factory, *, force: bool = False, progress
                         job.attempts += 1
                         suspects.append(job)
                     continue
+                converted = result["status"] == "converted"
                 finish(Outcome(job, result["status"], result.get("reason"), result.get("timings_s"),
-                               result.get("components"), result.get("device"), result.get("warnings", [])),
+                               result.get("components"), result.get("device"), result.get("warnings", []),
+                               normal_quality(result.get("quality")) if converted else None),
                        worked=True)
             if lost:
                 log.warning("a worker process died; retrying the %d file(s) it may have been converting, "
@@ -1102,12 +1123,14 @@ def build_report(outcomes: list[Outcome], *, seconds: float, interrupted: bool =
     dict
         ``files`` (one entry per input, in order: ``source``, ``output``,
         ``status``, ``reason``, ``note``, ``timings_s``, ``components``,
-        ``device``, ``warnings``) and ``totals`` (``files``, ``converted``,
-        ``skipped``, ``failed``, ``not_started``, ``seconds``,
+        ``device``, ``warnings``, ``quality``) and ``totals`` (``files``,
+        ``converted``, ``skipped``, ``failed``, ``not_started``, ``seconds``,
         ``files_per_second``, ``converted_per_second``, ``stage_seconds``,
-        ``interrupted``).
+        ``interrupted``, ``suspect``, ``degenerate``).  ``suspect`` and
+        ``degenerate`` count converted and skipped files alike.
     """
     counts = collections.Counter(o.status for o in outcomes)
+    verdicts = collections.Counter(o.quality["verdict"] for o in outcomes if o.quality)
     stage_seconds = {s: 0.0 for s in STAGES}
     devices = sorted({o.device for o in outcomes if o.status == "converted" and o.device})
     files = []
@@ -1125,6 +1148,7 @@ def build_report(outcomes: list[Outcome], *, seconds: float, interrupted: bool =
             "components": o.components,
             "device": o.device,
             "warnings": o.warnings,
+            "quality": o.quality,
         })
     seconds = max(float(seconds), 1e-9)
     return {
@@ -1145,13 +1169,32 @@ def build_report(outcomes: list[Outcome], *, seconds: float, interrupted: bool =
             "converted_per_second": round(counts["converted"] / seconds, 4),
             "stage_seconds": {s: round(v, 4) for s, v in stage_seconds.items()},
             "interrupted": bool(interrupted),
+            "suspect": verdicts["suspect"],
+            "degenerate": verdicts["degenerate"],
         },
         "files": files,
     }
 
 
+def _counts_line(report: dict) -> str:
+    """``converted 46 (3 suspect, 2 degenerate), skipped 0, failed 0``: each status with its flagged files."""
+    parts = []
+    for status in ("converted", "skipped", "failed", "not_started"):
+        files = [f for f in report["files"] if f["status"] == status]
+        if status == "not_started" and not files:
+            continue
+        verdicts = collections.Counter((f.get("quality") or {}).get("verdict") for f in files)
+        flagged = ", ".join(f"{verdicts[v]} {v}" for v in ("suspect", "degenerate") if verdicts[v])
+        parts.append(f"{status.replace('_', ' ')} {len(files)}" + (f" ({flagged})" if flagged else ""))
+    return ", ".join(parts)
+
+
 def summary_table(report: dict) -> str:
-    """A plain-text summary of a report: counts, time, rate, median stage times, failures."""
+    """A plain-text summary of a report: counts, time, rate, median stage times, failures, suspect files.
+
+    The last line counts the files by status, with the suspect and
+    degenerate ones of each: ``converted 46 (3 suspect, 2 degenerate), skipped 0, failed 0``.
+    """
     t = report["totals"]
     lines = [f"{'status':<12}{'files':>7}"]
     for status in ("converted", "skipped", "failed", "not_started"):
@@ -1174,6 +1217,13 @@ def summary_table(report: dict) -> str:
         width = min(60, max(len(f["source"]) for f in failed))
         for f in failed:
             lines.append(f"  {f['source']:<{width}}  {f['reason']}")
+    flagged = [f for f in report["files"] if (f.get("quality") or {}).get("verdict", "ok") != "ok"]
+    if flagged:
+        lines.append("")
+        lines.append("suspect or degenerate:")
+        lines.extend(f"  {f['source']}: {quality_line(f['quality'])}" for f in flagged)
+    lines.append("")
+    lines.append(_counts_line(report))
     return "\n".join(lines)
 
 

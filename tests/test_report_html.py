@@ -7,6 +7,7 @@ import json
 import re
 import shutil
 import subprocess
+from html.parser import HTMLParser
 
 import numpy as np
 import OpenImageIO as oiio
@@ -111,8 +112,12 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium)")
 def test_page_in_headless_chromium(ctx, tmp_path):
-    """The page in a real browser: every image decodes, no errors, the ν sort works."""
+    """The page in a real browser: every image decodes, no errors, the ν and the verdict sorts work."""
     out = make_library(tmp_path, count=3)
+    for stem, verdict in (("m0", "suspect"), ("m1", "degenerate")):
+        data = json.loads((out / f"{stem}.json").read_text())
+        data["quality"] = {"verdict": verdict, "reasons": [{"code": "low:x", "hint": "why"}]}
+        (out / f"{stem}.json").write_text(json.dumps(data))
     page = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB)
     profile = tmp_path / "profile"
     cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -129,6 +134,7 @@ def test_page_in_headless_chromium(ctx, tmp_path):
     assert result["sort_dir"] == "asc"
     assert [float(v) for v in result["sorted_nu_low"]] == sorted(float(v) for v in result["sorted_nu_low"])
     assert [round(float(v), 6) for v in result["sorted_nu_low"]] == [0.1, 0.2, 0.3]
+    assert result["verdict_dir"] == "desc" and result["sorted_verdict"] == ["2", "1", "0"]  # worst first
 
 
 def test_convert_writes_the_html_report(tmp_path):
@@ -142,3 +148,125 @@ def test_convert_writes_the_html_report(tmp_path):
     assert result.exit_code == 1  # the broken file failed, the page is written all the same
     text = (tmp_path / "r.html").read_text()
     assert "broken.png" in text and "Failures (1)" in text and text.count("<tr data-name=") == 0
+
+
+# ----------------------------------------------------------------------------- untrusted files (issue 11)
+
+SCRIPT = '"><script>alert(1)</script>'
+ATTRIBUTE = '" onload="alert(1)'
+
+
+class _Tags(HTMLParser):
+    """Every start tag of a page with its attributes, as a browser would parse them."""
+
+    def __init__(self, text):
+        super().__init__()
+        self.tags = []
+        self.feed(text)
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append((tag, dict(attrs)))
+
+
+def test_hostile_sidecar_and_run_report_are_escaped(ctx, tmp_path):
+    out = make_library(tmp_path, count=1)
+    sidecar = json.loads((out / "m0.json").read_text())
+    sidecar["source"].update(path=SCRIPT, width=ATTRIBUTE, height=SCRIPT)
+    sidecar["disk"].update(cx=SCRIPT, cy=ATTRIBUTE, r=float("nan"))     # nothing here is a finite number
+    sidecar["device"] = SCRIPT
+    sidecar["warnings"] = [SCRIPT, ATTRIBUTE]
+    sidecar["timings_s"] = {"total": SCRIPT}
+    low = sidecar["components"]["low"]
+    low["rois"] = [[SCRIPT, 1, 2, 3], [1, 2, ATTRIBUTE, 4], "nope", [1, 2, 3, float("inf")]]
+    low["warnings"] = [SCRIPT]
+    sidecar["components"]["high"]["base_color"] = [float("nan"), 0.5, 0.5]
+    sidecar["quality"] = {"verdict": SCRIPT, "reasons": [{"code": SCRIPT, "hint": ATTRIBUTE}]}
+    (out / "m0.json").write_text(json.dumps(sidecar))              # NaN as JSON's NaN, as Python reads it
+    # A hostile file name, and a base colour that does not even load: listed as a failure.
+    low["base_color"] = [SCRIPT, 0.5, 0.5]
+    (out / 'x"><img src=x onerror=alert(1)>.json').write_text(json.dumps(sidecar))
+    (out / "run.json").write_text(json.dumps({"schema": "clmatcap.report/1", "device": SCRIPT, "files": [
+        {"source": SCRIPT, "status": "failed", "reason": ATTRIBUTE}, "not an entry",
+        {"source": ATTRIBUTE, "status": "not_started", "reason": SCRIPT}]}))
+
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB).read_text()
+    tags = _Tags(text).tags
+    assert [t for t, _ in tags].count("script") == 2                 # the page's own two, nothing injected
+    assert not [(t, a) for t, a in tags for name in a if name.startswith("on")]
+    assert not [a for t, a in tags if t == "img" and a.get("src") == "x"]
+    assert "<script>alert" not in text and 'onload="' not in text and "onerror=alert" not in text.replace(
+        "onerror=alert(1)&gt;", "")
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text           # shown, escaped
+    assert 'class="disk"' not in text                               # no number, no circle
+    assert text.count('class="roi-low"') == 0 and text.count("<tr data-name=") == 1
+    # the SVG's numbers are numbers
+    for t, a in tags:
+        if t in ("circle", "rect"):
+            assert all(np.isfinite(float(a[k])) for k in ("x", "y", "width", "height", "cx", "cy", "r") if k in a)
+    assert "Failures (3)" in text and "could not convert string to float" in text
+    assert '<span class="badge suspect">suspect</span>' in text      # an unknown verdict is not shown as ok
+
+
+def test_svg_overlay_takes_finite_numbers_only():
+    """The disk and ROI overlay (drawn when the input thumbnail exists) with hostile and with good numbers."""
+    from pathlib import Path
+
+    from clmatcap.report_html import Row, render_page
+
+    data = {"source": {"path": SCRIPT, "width": 40, "height": 40},
+            "disk": {"cx": SCRIPT, "cy": ATTRIBUTE, "r": 20.0},
+            "components": {"low": {"rois": [[SCRIPT, 1, 2, 3], [1, 2, ATTRIBUTE, 4], "nope", [1, 2, 3, float("inf")],
+                                            [True, 1, 2, 3], [4, 5, 9, 10]]},
+                           "high": {"rois": SCRIPT, "nu": SCRIPT, "base_color": SCRIPT}},
+            "timings_s": SCRIPT, "warnings": SCRIPT}
+    images = {k: "t.png" for k in ("input", "low", "high", "low_map", "high_map", "rotated")}
+    text = render_page([Row(name=SCRIPT, sidecar=Path("x.json"), data=data, images=images)],
+                       [{"files": SCRIPT}, SCRIPT], title=SCRIPT, rotate=ATTRIBUTE)
+    tags = _Tags(text).tags
+    assert [t for t, _ in tags].count("script") == 2
+    assert not [(t, a) for t, a in tags for name in a if name.startswith("on")]
+    assert [t for t, _ in tags].count("svg") == 1 and 'class="disk"' not in text
+    rects = [a for t, a in tags if t == "rect"]
+    assert rects == [{"x": "4.0", "y": "5.0", "width": "5.0", "height": "5.0", "class": "roi-low"}]
+    data["disk"] = {"cx": 20, "cy": 20.5, "r": 19.5}
+    circles = [a for t, a in _Tags(render_page([Row(name="n", sidecar=Path("x.json"), data=data, images=images)],
+                                               [], title="t")).tags if t == "circle"]
+    assert circles == [{"cx": "20.0", "cy": "20.5", "r": "19.5", "class": "disk"}]
+
+
+def test_page_writer_does_not_follow_a_planted_symlink(ctx, tmp_path):
+    out = make_library(tmp_path, count=1)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    page = tmp_path / "report.html"
+    (tmp_path / ".report.html.tmp").symlink_to(victim)             # the old fixed temporary name
+    write_html_report(ctx, out, page, thumb=32)
+    assert victim.read_text() == "precious"
+    assert page.is_file() and not page.is_symlink() and "<tr data-name=" in page.read_text()
+    assert (tmp_path / ".report.html.tmp").is_symlink()            # left alone, not written through
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".report.html.") and p.name != ".report.html.tmp"]
+    # a symlink at the page itself is replaced, not written through
+    page.unlink()
+    page.symlink_to(victim)
+    write_html_report(ctx, out, page, thumb=32)
+    assert victim.read_text() == "precious" and not page.is_symlink()
+
+
+def test_page_writer_removes_its_temporary_file_on_failure(ctx, tmp_path, monkeypatch):
+    import os
+
+    out = make_library(tmp_path, count=1)
+
+    real = os.replace
+
+    def refuse(src, dst):  # the page's rename fails, the thumbnails' do not
+        if str(dst).endswith(".html"):
+            raise OSError("disk full")
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", refuse)
+    with pytest.raises(OSError, match="disk full"):
+        write_html_report(ctx, out, tmp_path / "report.html", thumb=32, embed=True)
+    monkeypatch.undo()
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".report")]
+    assert not (tmp_path / "report.html").exists()

@@ -6,6 +6,7 @@ import io
 import json
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -24,7 +25,7 @@ from clmatcap.conventions import Disk, disk_normals
 from clmatcap.images import read_exr, srgb_encode, write_image
 from clmatcap.runner import (Job, Progress, ProcessExecutor, discover, image_extensions,
                              is_image_name, plan_jobs, remove_stale_temporaries, run_jobs, summary_table)
-from clmatcap.sidecar import report_schema, schema
+from clmatcap.sidecar import quality_of, report_schema, schema
 
 SIZE = 16  # paraboloid half size for the conversions here: small, the maps are not what is tested
 
@@ -197,7 +198,9 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
             assert set(entry["timings_s"]) >= {"read", "separate", "estimate", "unwarp", "inpaint", "write",
                                                "total"}
             assert entry["device"] == report["device"]
+            assert entry["quality"] == quality_of(sidecar)     # ok when the sidecar has none
         else:
+            assert entry["quality"] is None
             assert entry["reason"] and "\n" not in entry["reason"]
             assert not Path(entry["output"] + ".json").exists()
     assert status["wide.png"]["output"] == str(out / "sub" / "wide")
@@ -207,6 +210,8 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
     totals = report["totals"]
     assert (totals["files"], totals["converted"], totals["failed"], totals["skipped"]) == (8, 5, 3, 0)
     assert totals["files_per_second"] > 0 and totals["seconds"] > 0
+    flagged = [f["quality"]["verdict"] for f in report["files"] if f["quality"]]
+    assert (totals["suspect"], totals["degenerate"]) == (flagged.count("suspect"), flagged.count("degenerate"))
     assert report["executor"] == {"kind": "local", "workers": 2}
     # The summary on stdout names every failure with its reason.
     for name, good in expected.items():
@@ -462,6 +467,7 @@ def test_quiet_json_and_summary(tmp_path):
     assert loud.exit_code == 1
     assert "[1/2]" in loud.stderr and "[2/2]" in loud.stderr
     assert "converted" in loud.stdout and "bad.png" in loud.stdout and "files/s" in loud.stdout
+    assert re.fullmatch(r"converted 1( \(1 (suspect|degenerate)\))?, skipped 0, failed 1", loud.stdout.splitlines()[-1])
     quiet = convert(tmp_path / "in", "-o", tmp_path / "out", "--size", SIZE, "--jobs", 1, "--quiet")
     assert quiet.exit_code == 1 and quiet.stdout == ""
     assert "bad.png" in quiet.stderr and "skipped" not in quiet.stderr
@@ -484,3 +490,56 @@ def test_usage_errors_exit_2(tmp_path, monkeypatch, args, words):
     result = convert(*args)
     assert result.exit_code == 2
     assert words in result.stderr
+
+
+# ----------------------------------------------------------------------------- atomic JSON writer (issue 11)
+
+
+def test_json_writer_never_writes_through_a_planted_symlink(tmp_path, monkeypatch):
+    from clmatcap import sidecar as sc
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    target = tmp_path / "report.json"
+    (tmp_path / ".report.json.tmp").symlink_to(victim)             # a fixed name, as the page writer had
+    names = iter(["deadbeef", "cafef00d"])
+    monkeypatch.setattr(sc.secrets, "token_hex", lambda n: next(names))
+    (tmp_path / ".report.json.deadbeef.tmp").symlink_to(victim)    # even the random name, guessed
+    sc.write_json_atomic(target, {"a": 1})
+    monkeypatch.undo()
+    assert victim.read_text() == "precious" and json.loads(target.read_text()) == {"a": 1}
+    assert (tmp_path / ".report.json.deadbeef.tmp").is_symlink()   # skipped, not followed or removed
+    assert not (tmp_path / ".report.json.cafef00d.tmp").exists()
+    umask = os.umask(0)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask         # as readable as a plain open() makes it
+
+
+def test_json_writer_leaves_no_temporary_file_on_failure(tmp_path, monkeypatch):
+    from clmatcap.sidecar import write_json_atomic
+
+    with pytest.raises(ValueError):
+        write_json_atomic(tmp_path / "a.json", {"x": float("nan")})
+
+    def refuse(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", refuse)
+    with pytest.raises(OSError, match="disk full"):
+        write_json_atomic(tmp_path / "a.json", {"x": 1})
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_run_report_replaces_a_symlink_instead_of_writing_through_it(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    report = tmp_path / "run.json"
+    report.symlink_to(victim)
+    result = convert(tmp_path / "missing.png", "-o", tmp_path / "out", "--report", report)
+    assert result.exit_code == 1
+    assert victim.read_text() == "precious" and not report.is_symlink()
+    data = json.loads(report.read_text())
+    jsonschema.validate(data, report_schema())
+    assert data["files"][0]["status"] == "failed" and data["files"][0]["quality"] is None
+    assert data["totals"]["suspect"] == 0 and data["totals"]["degenerate"] == 0
