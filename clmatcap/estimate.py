@@ -44,36 +44,108 @@ Variance signatures (§3.3, Eq. 5 and 6, Fig. 4)
     computing every window size of its pixel for both signals;
     :func:`signatures_reference` is the numpy twin.
 
-Signature analysis (Fig. 4)
+Signature analysis (Fig. 4), per pixel
     Window sizes whose window std is below ``RESOLUTION_PX`` pixels are drawn
     but not analysed (below that the bilinear image has no θ-structure to
     measure), nor are those reaching past the rim by more than a third of
     their half-width (ε > ``RIM_REACH`` (π/2 - θ): the rim would cut the
-    signal there and make it look narrower).  On the run of valid entries that follows, with the curvature
-    taken on a [1, 2, 1]-smoothed copy in log ε, with a tolerance of
-    ``CURVATURE_TOL`` times the local value: the second inflection is the
-    first change from concave to convex (the end of the initial increase; the
-    flattest entry between the two is taken); ε* is the next minimum after it
-    if the curve goes down, else the second inflection itself.  Without a
-    second inflection ε* is the widest window, π/2 unless the signature
-    turned invalid before (then its widest valid window), provided the curve
-    has settled there (log-log slope within ±``SETTLED_SLOPE``; case
-    ``widest``, warning ``widest_window``).  A concave-to-convex change where the curve still climbs steeply (log-log
-    slope above ``SETTLED_SLOPE``) is a wiggle of the initial increase, not
-    the second inflection.
+    signal there and make it look narrower).  On the run of valid entries
+    that follows, with the curvature taken on a [1, 2, 1]-smoothed copy in
+    log ε, with a tolerance of ``CURVATURE_TOL`` times the local value: the
+    second inflection is the first change from concave to convex (the end of
+    the initial increase; the flattest entry between the two is taken); ε* is
+    the next minimum after it if the curve goes down, else the second
+    inflection itself.  Without a second inflection ε* is the widest window,
+    π/2 unless the signature turned invalid before (then its widest valid
+    window), provided the curve has settled there (log-log slope within
+    ±``SETTLED_SLOPE``; case ``widest``, warning ``widest_window``).
+
+    A concave-to-convex change is a wiggle of the initial increase, not the
+    second inflection, where the curve still climbs steeply (log-log slope
+    above ``SETTLED_SLOPE``) or, for the derivative, where the variance it
+    reports exceeds ``CONDITION_MAX`` = 3 times the window's own variance
+    (ε/3)² (then Var[R_ε] > 3/4 Var[W], and Eq. 6 multiplies any error of
+    Var[R_ε] by more than 4).  An 8-bit file turns a gentle edge's R' into a
+    train of spikes, one per code step; a window holding one or two of them
+    has a lumpy initial increase whose false plateaus sit at 6 to 40 times
+    (ε/3)², while the true plateaus of the Fig. 5 primitives (5 x 5 boxes,
+    8-bit or float) lie below 0.4 times it.  The value is exempt: under a
+    pedestal (a highlight on a diffuse base) its signature climbs through ν
+    while the window is still narrower than the blob, and the inflection
+    there is the paper's pick.
+
     Signatures with fewer than four valid entries are degenerate and
     discarded (Fig. 4d), as are picks whose window does not hold the kind of
     feature the signal assumes: the value needs both flanks of a peak in the
-    window (balance of R' at most ``VALUE_BALANCE_MAX``).  ν is the minimum
-    over the ROI pixels (§3.3), µ = µ(ν) (:func:`clmatcap.conventions.mu_of_nu`).
-    ``signal="auto"`` evaluates both signals at every ROI pixel; a pixel
-    whose value signature gives a valid pick (its window holds a peak of R) is
-    a blob and is measured on R, the others on R' where it gives a pick; ν is
-    the minimum over pixels.  Both exclusions matter: on an edge, R gives a
-    low false plateau (rejected by the balance test), and on the flank of a
-    blob, R' is one lobe of the blob's derivative, narrower than the blob
-    (about 0.4 s² for a Gaussian), with a clean-looking plateau until the
-    opposite lobe enters the window.
+    window (balance of R' at most ``VALUE_BALANCE_MAX``).  µ = µ(ν)
+    (:func:`clmatcap.conventions.mu_of_nu`).
+
+Reading ν in a box (replaces "the minimum over the ROI pixels" of §3.3)
+    Every pixel of a box gets its pick, but not every pick measures the
+    feature.  Three kinds go wrong, and the bare minimum over pixels finds
+    them: pixels on the far flank of a feature, whose window holds the
+    feature off-centre and truncated; pixels away from it, whose windows hold
+    only a code step or two of an 8-bit file (one step's R' is a spike about
+    a pixel wide, a variance of a pixel² or less); and, in a wide box, pixels
+    whose slice crosses where the feature fades out across θ, which really
+    are sharper there.  So a pick is *reliable* when
+
+    * it is centred: the window's centroid c of the signal (W R, or the
+      dominant-sign part of W R') places the feature's centre
+      d = c (ν + (ε*/3)²) / (ε*/3)² away (a Gaussian d away times the
+      window is centred at d (ε/3)² / (ν + (ε/3)²)), and
+      |d| ≤ ``CENTRE_REACH`` √ν (= 1 √ν); if no pick of the box is centred,
+      this test is skipped;
+    * it is strong: the signal's variation in the window, h Σ W |R'| (twice
+      a peak's height, once an edge's rise; the kernel's ``variation``), is
+      at least ``STRENGTH_MIN`` = 1/2 of the largest among the box's centred
+      picks.  A pixel whose window holds one 8-bit step fails this by a
+      factor of a hundred or more; no quantisation step size needs to be
+      known or detected, and the test works the same for any noise.
+
+    A user box gives the (lower) median of its reliable picks' variances, an
+    actual pick (whose pixel is ``best_pixel``, and whose ε* is reported):
+    inside one feature every reliable pixel measures the same ν up to noise,
+    and the median of many is what noise cannot pull, whereas the minimum of
+    many noisy readings drifts down with the box's size.  An automatic box
+    (5 x 5 pixels on a detected candidate) gives the minimum of its reliable
+    picks, as in the paper: all its pixels lie within 2 px of the
+    candidate, the candidate width check (``AUTO_SCALE_RATIO``) guards it,
+    and the minimum is what tells the sharpest slice through a highlight.
+    ν is then the minimum over boxes (§3.3: the user marks the sharpest
+    features, and the sharpest box wins).
+
+    ``signal="auto"`` evaluates both signals at every pixel and decides per
+    box, not per pixel.  A signal without reliable picks in the box is not
+    used.  With both, the box is an edge when its reliable derivative picks
+    see single edges: at ``EDGE_REACH`` = 3 times each pick's ε* (capped at
+    π/2) the median balance of R' is still at least ``DERIV_BALANCE_MIN``;
+    else it holds a peak and is measured on R.  On a blob's flank R' is one
+    lobe of the blob's derivative, narrower than the blob (about 0.4 s² for
+    a Gaussian) with a clean plateau, but three windows out the opposite lobe
+    is in (median balance 0.2 to 0.82 on the Fig. 5 blobs, boxes of 5 to
+    64 pixels, 8-bit or float), while an edge's R' keeps one sign (1.0).
+    Deciding per pixel let such a flank pixel, where the value gives no pick,
+    answer for a blob's box with a variance half the blob's.
+
+    Measured on the Fig. 5 primitives (nine, at 128, 256 and 512 px) read
+    from 8-bit sRGB copies: with 5 x 5 boxes the old rule erred by up to
+    77 % on edges (median 0.1 to 0.9 %), with 20 x 20 or 21 x 21 boxes by up
+    to 98 %, with 64 x 64 by up to 100 % (median 94 % at 128 px); the rule
+    above gives at most 1.5 %, 1.8 % and 2.5 % (medians at most 1 %), the
+    same with the signal given or ``auto``, and boxes shifted by a third of
+    their width off the feature at most 3.6 %.  Float images with tight
+    boxes are as before (at most 2.1 %).  Two ideas were measured and not
+    kept.  Light pre-smoothing along θ (σ of 1 or 2 pixels, its variance
+    subtracted exactly) under the old rule fixed 128 and 256 px at σ = 2 but
+    not 512 px, where a wide edge's code steps lie further apart than that
+    (still 90 % off): the step spacing grows with resolution and edge width,
+    and a smoothing that wide costs the small features their resolution.  An
+    absolute quantisation test (the window's variation at least K times the
+    8-bit sRGB step d(linear)/d(code) / 255 at the pixel's level) instead of
+    the relative strength test left 30 % errors in 64 x 64 boxes at 128 px
+    for every K from 2 to 16, since it cannot tell the fading ends of a
+    feature, and it needs the code lattice to be known.
 
 Automatic ROIs (the paper leaves this to future work)
     Used when no ROI is given (batch conversion).  The luminance is resampled
@@ -114,8 +186,9 @@ Automatic ROIs (the paper leaves this to future work)
     a sharp feature).  With ``signal="auto"`` each box is measured on the signal of
     its candidate (R for a peak, R' for an edge): the profile at the scale of
     the reach tells a blob's flank from an edge better than one pixel's
-    signatures do.  When no candidate survives, the box around the brightest
-    unsaturated pixel is tried (warning ``auto_roi_fallback``).  When no
+    signatures do.  Each box gives the minimum of its reliable picks, ν the
+    minimum over boxes (above).  When no candidate survives, the box around
+    the brightest unsaturated pixel is tried (warning ``auto_roi_fallback``).  When no
     signature is valid at all (flat or empty component), ν falls back to the
     widest window's own variance (π/6)² with the warning
     ``no_valid_signature``.  A ν under one pixel² at the disk centre,
@@ -145,6 +218,11 @@ STEP_PX = 0.5
 RESOLUTION_PX = 2.0
 CURVATURE_TOL = 2e-3
 SETTLED_SLOPE = 0.3
+CONDITION_MAX = 3.0
+CENTRE_REACH = 1.0
+STRENGTH_MIN = 0.5
+EDGE_REACH = 3.0
+AUTO_REDUCE = "min"
 VALUE_BALANCE_MAX = 0.5
 DERIV_BALANCE_MIN = 0.9  # kernels/signature.cl DERIV_BALANCE
 MIN_SAMPLES = 5  # kernels/signature.cl MIN_SAMPLES
@@ -162,6 +240,7 @@ AUTO_SCALE_RATIO = 8.0
 
 SIGNALS = ("value", "derivative")
 _LOCAL = 8
+_N_OUT = 8  # kernels/signature.cl N_OUT: rows per pixel of the kernel's output
 
 
 def window_ladder(count: int = WINDOW_COUNT, *, smallest: float = WINDOW_MIN,
@@ -191,8 +270,12 @@ class Signatures:
 
     Each array is (P, K) for P pixels and K window sizes; NaN marks an invalid
     entry.  ``value`` and ``derivative`` are Var[R] after Eq. 6,
-    ``value_windowed`` and ``derivative_windowed`` are Var[R_ε] before it, and
-    ``balance`` is |Σ W R'| / Σ W |R'| in the window.
+    ``value_windowed`` and ``derivative_windowed`` are Var[R_ε] before it,
+    ``balance`` is |Σ W R'| / Σ W |R'| in the window, ``variation`` the
+    weighted total variation h Σ W |R'| (in units of R: twice the height of a
+    peak the window holds, once the rise of an edge), and ``value_centre``
+    and ``derivative_centre`` the centroids (radians along θ from the pixel)
+    of W R and of the dominant-sign part of W R' (NaN where the variance is).
     """
 
     pixels: np.ndarray
@@ -202,6 +285,25 @@ class Signatures:
     value_windowed: np.ndarray
     derivative_windowed: np.ndarray
     balance: np.ndarray
+    variation: np.ndarray | None = None
+    value_centre: np.ndarray | None = None
+    derivative_centre: np.ndarray | None = None
+
+    def centres(self, signal: str) -> np.ndarray:
+        """The centroid offsets (P, K) of ``signal`` ("value" or "derivative")."""
+        if signal == "value":
+            return self.value_centre
+        if signal == "derivative":
+            return self.derivative_centre
+        raise ValueError(f"unknown signal {signal!r}; expected one of {SIGNALS}")
+
+    def subset(self, keep: np.ndarray) -> "Signatures":
+        """The signatures of the pixels selected by ``keep`` (a mask or index array)."""
+        def cut(a):
+            return None if a is None else a[keep]
+        return Signatures(self.pixels[keep], self.epsilons, self.value[keep], self.derivative[keep],
+                          self.value_windowed[keep], self.derivative_windowed[keep], self.balance[keep],
+                          cut(self.variation), cut(self.value_centre), cut(self.derivative_centre))
 
     def curves(self, signal: str) -> np.ndarray:
         """The corrected variance curves (P, K) of ``signal`` ("value" or "derivative")."""
@@ -263,8 +365,7 @@ def compute_signatures(ctx: cl.Context, lum: np.ndarray, disk: Disk, pixels, *,
     eps = window_ladder() if epsilons is None else np.asarray(epsilons, dtype=np.float64)
     n_pix, n_eps = pix.shape[0], eps.size
     if n_pix == 0:
-        empty = np.zeros((0, n_eps), np.float32)
-        return Signatures(pix, eps, empty, empty.copy(), empty.copy(), empty.copy(), empty.copy())
+        return Signatures(pix, eps, *(np.zeros((0, n_eps), np.float32) for _ in range(_N_OUT)))
     h, n_half = _sampling(disk, eps)
     queue = get_queue(ctx)
     program = get_program(ctx, "signature")
@@ -274,7 +375,7 @@ def compute_signatures(ctx: cl.Context, lum: np.ndarray, disk: Disk, pixels, *,
     pix_buf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(pix))
     eps_buf = to_device(queue, eps)
     scratch = cl.Buffer(ctx, mf.READ_WRITE, size=4 * n_pix * 2 * line)
-    out = np.empty((n_pix, 5, n_eps), np.float32)
+    out = np.empty((n_pix, _N_OUT, n_eps), np.float32)
     out_buf = cl.Buffer(ctx, mf.WRITE_ONLY, size=out.nbytes)
     kernel = cl.Kernel(program, "signatures")
     kernel.set_args(lum_buf, np.int32(disk.width), np.int32(disk.height),
@@ -285,7 +386,7 @@ def compute_signatures(ctx: cl.Context, lum: np.ndarray, disk: Disk, pixels, *,
     cl.enqueue_nd_range_kernel(queue, kernel, (round_up(n_pix, _LOCAL),), (_LOCAL,))
     cl.enqueue_copy(queue, out, out_buf)
     queue.finish()
-    return Signatures(pix, eps, out[:, 0], out[:, 1], out[:, 2], out[:, 3], out[:, 4])
+    return Signatures(pix, eps, *(out[:, q] for q in range(_N_OUT)))
 
 
 def bilinear_in_disk(lum: np.ndarray, disk: Disk, x: np.ndarray, y: np.ndarray
@@ -336,7 +437,7 @@ def signatures_reference(lum: np.ndarray, disk: Disk, pixels, *,
     eps = window_ladder() if epsilons is None else np.asarray(epsilons, dtype=np.float64)
     h, n_half = _sampling(disk, eps)
     n_pix, n_eps = pix.shape[0], eps.size
-    out = np.full((n_pix, 5, n_eps), np.nan)
+    out = np.full((n_pix, _N_OUT, n_eps), np.nan)
     offsets = np.arange(-n_half - 1, n_half + 2)
     centre = n_half + 1
     for p, (i, j) in enumerate(pix):
@@ -386,13 +487,18 @@ def signatures_reference(lum: np.ndarray, disk: Disk, pixels, *,
                 vwin = (s2 / s0 - (s1 / s0) ** 2) * h * h
                 out[p, 2, k] = vwin
                 out[p, 0, k] = _corrected(np.array(vwin), np.array(var_w))
+                if np.isfinite(out[p, 0, k]):
+                    out[p, 6, k] = s1 / s0 * h
             if dcount >= MIN_SAMPLES and tot > 0 and balance >= DERIV_BALANCE_MIN:
                 m0, m1, m2 = mom[0] if mom[0][0] >= mom[1][0] else mom[1]
                 dwin = (m2 / m0 - (m1 / m0) ** 2) * h * h
                 out[p, 3, k] = dwin
                 out[p, 1, k] = _corrected(np.array(dwin), np.array(var_w))
+                if np.isfinite(out[p, 1, k]):
+                    out[p, 7, k] = m1 / m0 * h
             out[p, 4, k] = balance
-    return Signatures(pix, eps, out[:, 0], out[:, 1], out[:, 2], out[:, 3], out[:, 4])
+            out[p, 5, k] = tot * h
+    return Signatures(pix, eps, *(out[:, q] for q in range(_N_OUT)))
 
 
 @dataclass(frozen=True)
@@ -434,7 +540,8 @@ def _gradient(v: np.ndarray) -> np.ndarray:
 
 
 def analyse_signature(variance: np.ndarray, balance: np.ndarray, epsilons: np.ndarray, *,
-                      floor: float, signal: str, ceiling: float = WINDOW_MAX) -> SignaturePick | None:
+                      floor: float, signal: str, ceiling: float = WINDOW_MAX,
+                      condition: float | None = None) -> SignaturePick | None:
     """Pick ε* on one signature as in Fig. 4; ``None`` for a degenerate signature.
 
     Parameters
@@ -450,6 +557,12 @@ def analyse_signature(variance: np.ndarray, balance: np.ndarray, epsilons: np.nd
         (:func:`analysis_floor`, :func:`analysis_ceiling`).
     signal : str
         "value" or "derivative": which feature test the pick must pass.
+    condition : float, optional
+        If given, a second inflection whose variance exceeds ``condition``
+        times the window's own variance (ε/3)² is a wiggle of the initial
+        increase, not the end of it (Eq. 6 is ill-conditioned there; the
+        estimator passes ``CONDITION_MAX``).  ``None`` analyses the curve's
+        shape alone.
 
     Returns
     -------
@@ -479,6 +592,7 @@ def analyse_signature(variance: np.ndarray, balance: np.ndarray, epsilons: np.nd
         slope = _gradient(np.log(vs)) / step[0]                 # d ln V / d ln ε
     else:
         slope = np.gradient(np.log(vs), log_eps)
+    var_w = (epsilons[k0:k1] / 3.0) ** 2
     last_concave = None
     k2 = None
     for k in range(1, n - 1):
@@ -488,7 +602,9 @@ def analyse_signature(variance: np.ndarray, balance: np.ndarray, epsilons: np.nd
             span = np.arange(last_concave, k + 1)
             flat = int(span[np.argmin(np.abs(d1[span]))])
             last_concave = None
-            if slope[flat] <= SETTLED_SLOPE:  # else a wiggle of the initial increase
+            # else a wiggle of the initial increase: still climbing, or a window
+            # narrower than the variance it reports (Eq. 6 ill-conditioned)
+            if slope[flat] <= SETTLED_SLOPE and (condition is None or vs[flat] <= condition * var_w[flat]):
                 k2 = flat
                 break
     if k2 is not None:
@@ -749,8 +865,9 @@ class ComponentEstimate:
 
     ``signatures`` holds the curves of every ROI pixel (both signals),
     ``picks`` the ε* picked on each (per signal, ``None`` when degenerate),
-    ``pixel_roi`` the index of each pixel's box in ``rois``, and
-    ``best_pixel`` the index of the pixel that gave ν.
+    ``pixel_roi`` the index of each pixel's box in ``rois``,
+    ``best_pixel`` the index of the pixel that gave ν, and ``box_picks``
+    what each box gave (``None`` for a box without a pick).
     """
 
     base_color: tuple[float, float, float]
@@ -766,6 +883,7 @@ class ComponentEstimate:
     pixel_roi: np.ndarray | None = None
     best_pixel: int | None = None
     floor: float = 0.0
+    box_picks: list[BoxPick | None] = field(default_factory=list)
 
     def to_json(self) -> dict:
         """The JSON-able summary (keys base_color, nu, mu, epsilon, signal, rois, auto_roi, warnings)."""
@@ -788,26 +906,104 @@ def _pick_all(sig: Signatures, signals: Sequence[str], floor: float, disk: Disk,
     for s in signals:
         curves = sig.curves(s)
         picks[s] = [analyse_signature(curves[p], sig.balance[p], sig.epsilons, floor=floor, signal=s,
-                                      ceiling=analysis_ceiling(disk, sig.pixels[p]))
+                                      ceiling=analysis_ceiling(disk, sig.pixels[p]),
+                                      condition=CONDITION_MAX if s == "derivative" else None)
                     if wanted is None or wanted(s, p) else None
                     for p in range(curves.shape[0])]
     return picks
 
 
-def _best(picks: dict[str, list[SignaturePick | None]]):
-    """(signal, pixel index, pick) of the smallest variance; with both signals a
-    pixel's value pick, when it has one, stands for that pixel (module docstring)."""
-    best = None
-    n_pix = len(next(iter(picks.values()))) if picks else 0
-    for p in range(n_pix):
-        for s in SIGNALS:
-            pick = picks[s][p] if s in picks else None
-            if pick is None:
-                continue
-            if best is None or pick.variance < best[2].variance:
-                best = (s, p, pick)
-            break  # the first signal with a pick (value before derivative) answers for p
-    return best
+@dataclass(frozen=True)
+class BoxPick:
+    """The variance one ROI box gives (module docstring, "Reading ν in a box").
+
+    ``pixel`` is the index (into the estimate's signatures) of the pixel whose
+    pick the box reports, and ``reliable`` the indices of the picks it was
+    chosen among.
+    """
+
+    signal: str
+    pixel: int
+    pick: SignaturePick
+    reliable: np.ndarray
+
+
+def reliable_picks(sig: Signatures, picks: Sequence[SignaturePick | None], members: np.ndarray,
+                   signal: str) -> np.ndarray:
+    """The picks of one box and signal that ν is read from: centred on their feature, and strong.
+
+    Parameters
+    ----------
+    sig : Signatures
+        Signatures of the estimate's pixels.
+    picks : sequence of SignaturePick or None
+        The picks of ``signal``, one per pixel of ``sig``.
+    members : numpy.ndarray
+        Indices of the box's pixels in ``sig``.
+    signal : str
+        "value" or "derivative".
+
+    Returns
+    -------
+    numpy.ndarray
+        The indices (a subset of ``members``) of the reliable picks: those
+        whose feature centre lies within ``CENTRE_REACH`` √ν of the pixel and
+        whose window holds at least ``STRENGTH_MIN`` of the largest variation
+        among them; when no pick is centred, the strong ones among all picks.
+    """
+    idx = np.array([m for m in members if picks[m] is not None], dtype=np.int64)
+    if idx.size == 0 or sig.variation is None or sig.centres(signal) is None:
+        return idx  # nothing to judge by (signatures built without the kernel's extra rows)
+    k = np.array([picks[m].index for m in idx])
+    nu = np.array([picks[m].variance for m in idx])
+    var_w = (np.array([picks[m].epsilon for m in idx]) / 3.0) ** 2
+    centroid = sig.centres(signal)[idx, k].astype(np.float64)
+    strength = sig.variation[idx, k].astype(np.float64)
+    # the product of Gaussians is centred at d var_w / (ν + var_w) for a feature d away
+    offset = centroid * (nu + var_w) / var_w
+    centred = np.abs(offset) <= CENTRE_REACH * np.sqrt(nu)
+    if centred.any():
+        idx, strength = idx[centred], strength[centred]
+    return idx[strength >= STRENGTH_MIN * strength.max()]
+
+
+def single_edge(sig: Signatures, picks: Sequence[SignaturePick | None], reliable: np.ndarray) -> bool:
+    """Whether a box's derivative picks see single edges rather than one flank of a peak.
+
+    At three times each pick's window (capped at the ladder's widest) the
+    derivative of an edge still has one sign, whereas the window around one
+    lobe of a peak's derivative now holds the opposite lobe too.  True when
+    the median balance there is at least ``DERIV_BALANCE_MIN``.
+    """
+    if reliable.size == 0:
+        return False
+    eps = sig.epsilons
+    wide = [min(int(np.searchsorted(eps, EDGE_REACH * picks[m].epsilon)), eps.size - 1) for m in reliable]
+    return bool(np.median(sig.balance[reliable, wide]) >= DERIV_BALANCE_MIN)
+
+
+def box_pick(sig: Signatures, picks: dict[str, list[SignaturePick | None]], members: np.ndarray, *,
+             reduce: str = "median") -> BoxPick | None:
+    """ν of one ROI box: the median (or minimum) of its reliable picks (module docstring).
+
+    With picks of both signals (``signal="auto"``) the box is measured on
+    the derivative if :func:`single_edge` says its derivative picks see an
+    edge, else on the value; a signal without reliable picks is not used.
+    ``reduce`` is "median" (user boxes: the lower median, an actual pick) or
+    "min" (automatic boxes).  ``None`` when no pixel of the box has a pick.
+    """
+    sets = {s_name: reliable_picks(sig, picks[s_name], members, s_name) for s_name in SIGNALS if s_name in picks}
+    sets = {s_name: idx for s_name, idx in sets.items() if idx.size}
+    if not sets:
+        return None
+    if len(sets) == 2:
+        s_name = "derivative" if single_edge(sig, picks["derivative"], sets["derivative"]) else "value"
+    else:
+        (s_name,) = sets
+    idx = sets[s_name]
+    order = idx[np.argsort([picks[s_name][m].variance for m in idx], kind="stable")]
+    chosen = int(order[(order.size - 1) // 2 if reduce == "median" else 0])
+    return BoxPick(s_name, chosen, picks[s_name][chosen], idx)
 
 
 def estimate_component(ctx: cl.Context, image: np.ndarray, disk: Disk, *, rois=None,
@@ -905,19 +1101,22 @@ def estimate_component(ctx: cl.Context, image: np.ndarray, disk: Disk, *, rois=N
             keep = np.isin(owner, alive)
             remap = {old: new for new, old in enumerate(alive)}
             boxes = [boxes[b] for b in alive]
-            sig = Signatures(sig.pixels[keep], sig.epsilons, sig.value[keep], sig.derivative[keep],
-                             sig.value_windowed[keep], sig.derivative_windowed[keep], sig.balance[keep])
+            sig = sig.subset(keep)
             picks = {s: [pk for pk, k in zip(lst, keep) if k] for s, lst in picks.items()}
             owner = np.array([remap[int(o)] for o in owner[keep]], dtype=np.int64)
 
-    best = _best(picks)
+    box_picks = [box_pick(sig, picks, np.nonzero(owner == b)[0], reduce=AUTO_REDUCE if auto else "median")
+                 for b in range(len(boxes))]
+    found = [bp for bp in box_picks if bp is not None]
+    best = min(found, key=lambda bp: bp.pick.variance) if found else None
     if best is None:
         warnings.append("no_valid_signature")
         log.info("no valid variance signature in %d ROI pixel(s): ν = %.3f (widest window)",
                     len(pixels), NU_FALLBACK)
         return ComponentEstimate(color, NU_FALLBACK, mu_of_nu(NU_FALLBACK), WINDOW_MAX,
-                                 signals[0], boxes, auto, warnings, sig, picks, owner, None, floor)
-    chosen_signal, p_best, pick = best
+                                 signals[0], boxes, auto, warnings, sig, picks, owner, None, floor,
+                                 box_picks)
+    chosen_signal, p_best, pick = best.signal, best.pixel, best.pick
     if pick.case == "widest":
         warnings.append("widest_window")
     nu = pick.variance
@@ -928,4 +1127,4 @@ def estimate_component(ctx: cl.Context, image: np.ndarray, disk: Disk, *, rois=N
     log.debug("ν = %.5f (%s, ε* = %.3f, %s) at pixel %s", nu, chosen_signal, pick.epsilon,
               pick.case, tuple(sig.pixels[p_best]))
     return ComponentEstimate(color, nu, mu_of_nu(nu), pick.epsilon, chosen_signal, boxes, auto,
-                             warnings, sig, picks, owner, p_best, floor)
+                             warnings, sig, picks, owner, p_best, floor, box_picks)

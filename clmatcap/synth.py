@@ -104,6 +104,24 @@ class Primitive:
         i, j = int(math.floor(x)), int(math.floor(y))
         return [i - half, j - half, i + half + 1, j + half + 1]
 
+    def box(self, disk: Disk, width: int, *, clip: bool = True) -> list[int]:
+        """A ``width``-pixel square box on the centre pixel, [x0, y0, x1, y1] end exclusive.
+
+        The centre pixel is column/row ``width // 2`` of the box (an odd
+        width centres it; ``box(disk, 2 half + 1)`` is ``roi(disk, half)``).
+        With ``clip`` the box is cut to the image, so a wide box near the rim
+        is still a valid ROI.
+        """
+        if int(width) < 1:
+            raise ValueError(f"box width must be at least 1 px, got {width}")
+        x, y = self.centre_pixel(disk)
+        i, j = int(math.floor(x)), int(math.floor(y))
+        lo = int(width) // 2
+        b = [i - lo, j - lo, i - lo + int(width), j - lo + int(width)]
+        if clip:
+            b = [max(0, b[0]), max(0, b[1]), min(disk.width, b[2]), min(disk.height, b[3])]
+        return b
+
     def evaluate(self, n: np.ndarray) -> np.ndarray:
         """The primitive's value at unit directions ``n`` (..., 3)."""
         if self.ring:
@@ -162,6 +180,30 @@ def primitive_matcap(size: int, primitives, *, background: float = 0.0,
     value *= mask
     image = (value[..., None] * np.asarray(color, dtype=np.float64)[None, None, :]).astype(np.float32)
     return image, disk, primitives
+
+
+def quantize_srgb8(image: np.ndarray) -> np.ndarray:
+    """What an 8-bit sRGB file of a linear image holds, read back to linear.
+
+    The values are clipped to [0, 1], encoded with the exact sRGB curve,
+    rounded to the nearest of the 256 codes and decoded again
+    (:func:`clmatcap.images.srgb_encode`, :func:`clmatcap.images.srgb_decode`):
+    exactly what writing an 8-bit PNG and reading it back gives, in memory.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        Linear values, any shape.
+
+    Returns
+    -------
+    numpy.ndarray
+        float32 linear values on the 8-bit sRGB lattice, same shape.
+    """
+    from .images import srgb_decode, srgb_encode  # OpenImageIO only when used
+    linear = np.clip(np.asarray(image, dtype=np.float64), 0.0, 1.0)
+    codes = np.rint(np.clip(srgb_encode(linear), 0.0, 1.0) * 255.0)   # as images.write_image
+    return srgb_decode(codes / 255.0).astype(np.float32)
 
 
 # --- the demo MatCap -------------------------------------------------------

@@ -12,10 +12,15 @@
  *          ch, sh    cos h, sin h (computed in double on the host)
  * Scratch: 2 * (2 n_half + 3) floats per pixel: the line of samples of R and
  *          of R' along theta through the pixel.
- * Output:  out[(p * 5 + q) * n_eps + k], q = 0: Var[R] (Eq. 6 corrected) of
- *          the value, 1: the same for R', 2: Var[R_eps] (windowed) of the
- *          value, 3: the same for R', 4: balance |sum W R'| / sum W |R'|.
- *          Invalid entries (degenerate, too few samples) are NaN.
+ * Output:  out[(p * N_OUT + q) * n_eps + k], q = 0: Var[R] (Eq. 6 corrected)
+ *          of the value, 1: the same for R', 2: Var[R_eps] (windowed) of the
+ *          value, 3: the same for R', 4: balance |sum W R'| / sum W |R'|,
+ *          5: variation h sum W |R'| (the signal's weighted total variation
+ *          in the window, in units of R: twice a peak's height, once an
+ *          edge's rise), 6: centroid of W R (radians from the pixel), 7:
+ *          centroid of the dominant-sign part of W R'.  Invalid entries
+ *          (degenerate, too few samples) are NaN; 6 and 7 are NaN where 0
+ *          and 1 are invalid.
  *
  * The line runs at fixed azimuth through the pixel; elevations below 0 are
  * the same great circle continued at phi + pi (the signed sine does that).
@@ -28,6 +33,7 @@
 #include "common.h"
 
 #define MIN_SAMPLES 5
+#define N_OUT 8
 #define DERIV_BALANCE 0.9f
 
 /* exp(-x) for 0 <= x < ~80, inline (the exp built-in is an out-of-line call
@@ -98,11 +104,11 @@ __kernel void signatures(__global const float *lum, const int width, const int h
     const int line = 2 * n_half + 3;
     __global float *val = scratch + (size_t)p * 2 * line + n_half + 1;   /* val[n], |n| <= n_half + 1 */
     __global float *der = val + line;                                    /* der[n], |n| <= n_half */
-    __global float *o = out + (size_t)p * 5 * n_eps;
+    __global float *o = out + (size_t)p * N_OUT * n_eps;
 
     float3 n0;
     if (!pixel_normal(pixels[2 * p], pixels[2 * p + 1], cx, cy, r, &n0)) {
-        for (int k = 0; k < 5 * n_eps; ++k) o[k] = NAN;
+        for (int k = 0; k < N_OUT * n_eps; ++k) o[k] = NAN;
         return;
     }
     const float rho = sqrt_f(n0.x * n0.x + n0.y * n0.y);
@@ -171,15 +177,16 @@ __kernel void signatures(__global const float *lum, const int width, const int h
         const int lo = -nk > n_lo ? -nk : n_lo, hi = nk < n_hi ? nk : n_hi;
         const int dlo = -nk > n_lo + 1 ? -nk : n_lo + 1, dhi = nk < n_hi - 1 ? nk : n_hi - 1;
 
-        float vwin = NAN, vcor = NAN;
+        float vwin = NAN, vcor = NAN, vmean = NAN;
         if (hi - lo + 1 >= MIN_SAMPLES && s0 > 0.0f) {
             float mean = s1 / s0;
             vwin = (s2 / s0 - mean * mean) * h * h;
             vcor = corrected_variance(vwin, var_w);
+            if (!isnan(vcor)) vmean = mean * h;
         }
         const float tot = p0 + q0;
         const float balance = tot > 0.0f ? (p0 > q0 ? p0 - q0 : q0 - p0) / tot : 0.0f;
-        float dwin = NAN, dcor = NAN;
+        float dwin = NAN, dcor = NAN, dmean = NAN;
         /* R' as a distribution: its dominant-sign part in the window (a
          * falling edge is a negative Gaussian); the other sign belongs to
          * other edges.  A window where the other sign holds more than 5 % of
@@ -190,11 +197,15 @@ __kernel void signatures(__global const float *lum, const int width, const int h
             float mean = m1 / m0;
             dwin = (m2 / m0 - mean * mean) * h * h;
             dcor = corrected_variance(dwin, var_w);
+            if (!isnan(dcor)) dmean = mean * h;
         }
         o[k] = vcor;
         o[n_eps + k] = dcor;
         o[2 * n_eps + k] = vwin;
         o[3 * n_eps + k] = dwin;
         o[4 * n_eps + k] = balance;
+        o[5 * n_eps + k] = tot * h;
+        o[6 * n_eps + k] = vmean;
+        o[7 * n_eps + k] = dmean;
     }
 }

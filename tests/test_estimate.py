@@ -105,6 +105,37 @@ def test_signature_kernel_matches_numpy_reference(ctx):
     assert np.all(np.isnan(dev.value[-1])) and np.all(np.isnan(dev.derivative[-1]))
 
 
+def test_signature_kernel_extra_rows_match_numpy_reference(ctx):
+    # variation h sum W |R'| and the centroids of W R and of the dominant part of W R'
+    lum, disk = _test_image(64)
+    pixels = np.array([[32, 32], [40, 20], [3, 30], [60, 33], [20, 50], [45, 25], [12, 12], [50, 47], [0, 0]])
+    dev = compute_signatures(ctx, lum, disk, pixels)
+    ref = signatures_reference(lum, disk, pixels)
+    for name, valid in (("variation", None), ("value_centre", "value"), ("derivative_centre", "derivative")):
+        a, b = getattr(dev, name), getattr(ref, name)
+        assert a.shape == b.shape == (len(pixels), dev.epsilons.size)
+        if valid is not None:
+            # defined exactly where the variance is
+            np.testing.assert_array_equal(np.isfinite(a), np.isfinite(getattr(dev, valid)))
+            np.testing.assert_array_equal(np.isfinite(b), np.isfinite(getattr(ref, valid)))
+        both = np.isfinite(a) & np.isfinite(b)
+        assert both.sum() > 30, name
+        if name == "variation":
+            assert np.max(np.abs(a - b)[both]) <= 1e-4 * max(1.0, float(np.max(np.abs(b[both]))))
+        else:
+            # radians along θ, relative to the window's half-width
+            scale = np.broadcast_to(dev.epsilons, a.shape)[both]
+            assert np.max(np.abs(a - b)[both] / scale) <= 1e-4, name
+    assert np.all(np.isnan(dev.value_centre[-1])) and np.all(np.isnan(dev.variation[-1]))
+    # on a centred edge the derivative's centroid is near 0, and its variation is the rise
+    img, disk, _ = primitive_matcap(128, Primitive("edge", 0.6, 0.0, 0.01, amplitude=0.5))
+    x, y = Primitive("edge", 0.6, 0.0, 0.01).centre_pixel(disk)
+    sig = compute_signatures(ctx, luminance(img).astype(np.float32), disk, [[int(x), int(y)]])
+    k = int(np.searchsorted(sig.epsilons, 0.5))
+    assert abs(sig.derivative_centre[0, k]) < 0.02
+    assert sig.variation[0, -1] == pytest.approx(0.5, rel=0.05)
+
+
 def test_signatures_of_no_pixels(ctx):
     lum, disk = _test_image(32)
     sig = compute_signatures(ctx, lum, disk, np.zeros((0, 2), int))
@@ -179,6 +210,31 @@ def test_analysis_feature_tests():
         analyse_signature(rise, np.zeros_like(eps), eps, floor=0.03, signal="both")
 
 
+def test_analysis_condition_rejects_plateaus_narrower_than_the_feature():
+    eps = window_ladder()
+    u = np.log(eps)
+    nu = 0.01
+
+    def step(centre):
+        return 1.0 / (1.0 + np.exp(-6.0 * (u - math.log(centre))))
+
+    # the initial increase of an 8-bit R' of one or two code steps: a shelf at 0.3 ν around
+    # ε = 0.06, where the window's own variance (ε/3)² is 7 times smaller, then the true ν
+    v = nu * (0.3 * step(0.035) + 0.7 * step(0.25))
+    k_shelf = int(np.argmin(np.abs(eps - 0.06)))
+    assert v[k_shelf] > 3.0 * (eps[k_shelf] / 3.0) ** 2
+    free = analyse_signature(v, np.ones_like(eps), eps, floor=0.025, signal="derivative")
+    cond = analyse_signature(v, np.ones_like(eps), eps, floor=0.025, signal="derivative", condition=3.0)
+    assert free.variance < 0.5 * nu           # the shelf is taken for the second inflection
+    assert cond.variance == pytest.approx(nu, rel=0.02)
+    assert cond.variance <= 3.0 * (cond.epsilon / 3.0) ** 2
+    # a curve whose plateau is well conditioned is analysed the same either way
+    clean = nu * step(0.25)
+    a = analyse_signature(clean, np.ones_like(eps), eps, floor=0.025, signal="derivative")
+    b = analyse_signature(clean, np.ones_like(eps), eps, floor=0.025, signal="derivative", condition=3.0)
+    assert a == b and a.variance == pytest.approx(nu, rel=0.02)
+
+
 def test_analysis_floor_and_ceiling():
     disk = Disk.inscribed(256, 256)
     assert analysis_floor(disk) == pytest.approx(6.0 / 128)
@@ -218,6 +274,21 @@ def test_fig5_accuracy_at_three_resolutions(ctx):
     for kind, theta, phi, var in FIG5:
         nus = [results[(size, kind, theta, var)] for size in (128, 256, 512)]
         assert (max(nus) - min(nus)) / var <= 0.05, (kind, var, nus)
+
+
+@pytest.mark.parametrize("size, width", [(128, 21), (256, 21), (512, 21), (256, 64)])
+def test_fig5_float_in_wide_boxes(ctx, size, width):
+    # user boxes wider than the feature: far-flank and off-feature pixels must not decide ν
+    errs = []
+    for kind, theta, phi, var in FIG5:
+        prim = Primitive(kind, theta, phi, var, rising=phi > 0)
+        img, disk, _ = primitive_matcap(size, prim)
+        est = estimate_component(ctx, img, disk, rois=[prim.box(disk, width)], signal="auto")
+        assert est.signal == ("value" if kind == "blob" else "derivative"), (kind, var)
+        bp = est.box_picks[0]
+        assert bp.pixel == est.best_pixel and bp.reliable.size >= 5
+        errs.append(_rel_err(est.nu, var))
+    assert np.median(errs) <= 0.05 and np.max(errs) <= 0.05, (size, width, errs)
 
 
 def test_several_primitives_in_one_matcap(ctx):
