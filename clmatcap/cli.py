@@ -340,8 +340,10 @@ def bench(click_ctx, files, sizes, classes, repeats, opening, as_json):
 
 @main.command()
 @click.argument("image", type=click.Path(path_type=Path))
-@click.option("--component", type=click.Choice(["both", "low", "high"]), default="both", show_default=True,
-              help="Print both components' parameters, or one component's.")
+@click.option("--component", type=click.Choice(["both", "low", "high", "full"]), default="both",
+              show_default=True,
+              help="Print both components' parameters, or one component's; full: measure the image itself, "
+                   "unseparated, by the paper's variance signatures (as for its Fig. 5).")
 @click.option("--roi", "rois", type=BOX, multiple=True,
               help="Pixel box X0,Y0,X1,Y1 (end exclusive) around a sharp feature of --component low or high; "
                    "repeatable.  Default: the forward-model fit over the whole disk.")
@@ -372,10 +374,11 @@ def estimate(click_ctx, image, component, rois, rois_low, rois_high, signal, sig
     """
     from .decompose import Settings, analyse
 
+    rois = _check_boxes(rois, "--roi")
     if rois and component == "both":
-        raise click.UsageError("--roi needs --component low or high (or use --roi-low / --roi-high)")
+        raise click.UsageError("--roi needs --component low, high or full (or use --roi-low / --roi-high)")
     if plot is not None and component == "both":
-        raise click.UsageError("--plot needs --component low or high")
+        raise click.UsageError("--plot needs --component low, high or full")
     rois_low = _check_boxes(rois_low + (rois if component == "low" else ()), "--roi-low")
     rois_high = _check_boxes(rois_high + (rois if component == "high" else ()), "--roi-high")
     if plot is not None:
@@ -388,9 +391,18 @@ def estimate(click_ctx, image, component, rois, rois_low, rois_high, signal, sig
                             rois_low=rois_low, rois_high=rois_high, signal=signal, signal_low=signal_low,
                             signal_high=signal_high, rim_band=rim_band, working_space=working_space,
                             denoise=denoise)
-        result = analyse(_context(click_ctx), image, settings=settings)
+        if component == "full":
+            est, disk = _estimate_full(_context(click_ctx), image, settings, [list(b) for b in rois] or None)
+        else:
+            result = analyse(_context(click_ctx), image, settings=settings)
     except ValueError as exc:
         raise ClmatcapError(f"{image}: {exc}") from None
+    if component == "full":
+        data = {**est.to_json(), "estimator": "signatures", "image": str(image), "component": "full",
+                "disk": disk.as_dict()}
+        click.echo(json.dumps(data, indent=2))
+        _plot(est, plot, image, component)
+        return
 
     def one(name: str) -> dict:
         data = result.estimates[name].to_json()
@@ -405,14 +417,35 @@ def estimate(click_ctx, image, component, rois, rois_low, rois_high, signal, sig
     else:
         data = {**one(component), **header, "component": component}
     click.echo(json.dumps(data, indent=2))
-    if plot is not None:
-        est = result.estimates[component]
-        if est.signatures is None:
-            raise ClmatcapError(f"{image}: no signatures to draw: the {component} component's ν comes from the "
-                                "forward-model fit; give --roi to measure signatures")
-        from .plot import plot_signatures
-        plot_signatures(est, plot, title=f"{image.name} ({component})")
-        log.info("signatures drawn in %s", plot)
+    if component != "both":
+        _plot(result.estimates[component], plot, image, component)
+
+
+def _estimate_full(cl_ctx, image, settings, rois):
+    """The paper's signatures on the unseparated image, with the trusted pixels and clamp mask of convert."""
+    from .decompose import denoise_lossy, trust_map, untrusted_pixels, working_values, _denoise_sigma
+    from .estimate import estimate_component
+    from .images import read_matcap
+
+    matcap = read_matcap(image, colorspace=settings.colorspace, disk=settings.disk, separate=settings.separate)
+    rgb, _ = working_values(matcap, settings.working_space)
+    sigma = _denoise_sigma(matcap, settings)
+    if sigma > 0.0:
+        rgb = denoise_lossy(rgb, matcap.disk, sigma)
+    trust = trust_map(rgb, matcap.disk, untrusted_pixels(rgb, matcap.disk, settings))
+    est = estimate_component(cl_ctx, rgb, matcap.disk, rois=rois, signal=settings.signal, saturated=trust.saturated)
+    return est, matcap.disk
+
+
+def _plot(est, plot, image, component) -> None:
+    if plot is None:
+        return
+    if est.signatures is None:
+        raise ClmatcapError(f"{image}: no signatures to draw: the {component} component's ν comes from the "
+                            "forward-model fit; give --roi to measure signatures")
+    from .plot import plot_signatures
+    plot_signatures(est, plot, title=f"{image.name} ({component})")
+    log.info("signatures drawn in %s", plot)
 
 
 # ------------------------------------------------------------ small helpers

@@ -368,7 +368,7 @@ def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> No
     if trust.untrusted is not None and trust.untrusted.any():
         verdicts["low"].add("ok", "dark_rim_excluded",
                             f"a dark rim ({int(trust.untrusted.sum())} px) was left out of the erosion "
-                            "and filled in the maps")
+                            "and the estimate")
     if trust.specks:
         verdicts["low"].add("ok", "specks_filled",
                             f"{trust.specks} dark speck pixel(s) (dead pixels, thin outlines) were filled "
@@ -378,16 +378,16 @@ def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> No
                              "the input's highlight is clamped: its core is left out of the estimate")
 
 
-def untrusted_pixels(rgb: np.ndarray, disk: Disk, settings: Settings, *, ratio: float = AA_RATIO
-                     ) -> np.ndarray | None:
+def untrusted_pixels(rgb: np.ndarray, disk: Disk, settings: Settings, *, ratio: float = AA_RATIO,
+                     ring: bool = True) -> np.ndarray | None:
     """The rim pixels left out: the band the settings give, or those found on the input.
 
     The paper's openings (``blocks``, ``reference``) trust every pixel unless
-    a band is given.  ``ratio``: see :func:`clmatcap.separate.untrusted_rim`.
+    a band is given.  ``ratio``, ``ring``: see :func:`clmatcap.separate.untrusted_rim`.
     """
     if settings.rim_band is None and settings.opening in METHODS:
         return None
-    return untrusted_rim(luminance(rgb), disk, band_px=settings.rim_band, ratio=ratio)
+    return untrusted_rim(luminance(rgb), disk, band_px=settings.rim_band, ratio=ratio, ring=ring)
 
 
 @dataclass
@@ -434,7 +434,7 @@ def analyse(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings 
         estimates = {name: _unblurred(est, (sigma / disk.r) ** 2) for name, est in estimates.items()}
         verdicts["high"].add("ok", "denoised", f"lossy input: smoothed by a {sigma:g} px Gaussian first")
     timings["estimate"] = time.perf_counter() - t
-    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS)
+    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False)
     return Analysis(matcap, rgb, images, origin, estimates, verdicts, fits, unseen)
 
 

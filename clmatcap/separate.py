@@ -406,7 +406,7 @@ def dark_ring_width(lum: np.ndarray, disk: Disk) -> float:
 
 
 def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None,
-                  ratio: float = AA_RATIO) -> np.ndarray:
+                  ratio: float = AA_RATIO, ring: bool = True) -> np.ndarray:
     """(H, W) bool: rim pixels whose values are not the sphere's shading.
 
     With ``band_px`` given, simply the band of that width.  Otherwise (found
@@ -418,15 +418,19 @@ def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None,
     The erosion leaves out everything darker than ``AA_RATIO`` (so the low
     component keeps its level); the maps only what is darker than
     ``AA_RATIO_MAPS``, since a half-dark rim pixel still tells the maps more
-    about the back than the fill can.  A clean rim, whose shading runs on smoothly, is
+    about the back than the fill can.  ``ring=False`` leaves a dark ring in
+    (the maps keep an outline: it is part of the art, and the identity
+    render must show it).  A clean rim, whose shading runs on smoothly, is
     kept whole, so the opening of a clean MatCap is the paper's.
     """
     if band_px is not None:
         return rim_band_mask(disk, band_px)
     depth = rim_depth(disk)
     mask = depth > 0.0
-    ring = dark_ring_width(lum, disk)
-    untrusted = mask & (depth <= ring)
+    width = dark_ring_width(lum, disk)
+    untrusted = mask & (depth <= width) if ring else np.zeros_like(mask)
+    if width > 0.0 and not ring:
+        return untrusted  # an outline's outer pixels are the outline, not a blend
     near = mask & (depth <= RIM_BAND_PX)
     jj, ii = np.nonzero(near)
     x, y = ii + 0.5 - disk.cx, jj + 0.5 - disk.cy

@@ -43,8 +43,8 @@ def test_estimate_prints_the_parameters_as_json(tmp_path):
     write_exr(path, image, pixel_type="float")
     x0, y0, x1, y1 = prim.roi(disk)
     plot = tmp_path / "sig.png"
-    code, out, _ = run("estimate", str(path), "--roi", f"{x0},{y0},{x1},{y1}", "--signal", "value",
-                       "--plot", str(plot))
+    code, out, _ = run("estimate", str(path), "--component", "full", "--roi", f"{x0},{y0},{x1},{y1}",
+                       "--signal", "value", "--plot", str(plot))
     assert code == 0
     data = json.loads(out)
     assert {"nu", "mu", "base_color", "epsilon", "signal", "rois"} <= set(data)

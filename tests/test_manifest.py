@@ -139,8 +139,9 @@ def test_bad_manifest_on_the_command_line_is_a_usage_error(tmp_path):
     result = CliRunner().invoke(main, ["convert", "--manifest", str(path)])
     assert result.exit_code == 2
     assert result.stderr.strip() == (f"clmatcap: error: {path}:3: [defaults]: unknown key 'openning' "
-                                     "(expected one of: paraboloid_size, opening, colorspace, signal, separate, "
-                                     "disk, rois_low, rois_high, keep_layers)")
+                                     "(expected one of: paraboloid_size, opening, colorspace, signal, signal_low, "
+                                     "signal_high, separate, disk, rois_low, rois_high, rim_band, working_space, "
+                                     "denoise, keep_layers)")
 
 
 def test_manifest_run_applies_defaults_overrides_and_globs(tmp_path):

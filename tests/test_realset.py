@@ -131,3 +131,62 @@ def test_bake_envmap_and_report_work_on_every_real_matcap(ctx, converted, tmp_pa
     page = write_html_report(ctx, out, tmp_path / "report.html", thumb=48)
     html = page.read_text(encoding="utf-8")
     assert html.count("<tr data-name=") == 46
+
+
+#: The sample files whose base is plainly not black, yet whose low component the
+#: paper's literal opening empties (dark rims, outlines, black margins, specks).
+NON_BLACK_BASES = ("plasticity_toon", "plasticity_ceramic_dark", "wf_lcap_rubber_gloss_08",
+                   "wf_lcap_rubber_gloss_12", "wf_lcap_shaded_skin_tan_v2_typeA", "wf_mcap_shaded_skin_tan_v2_typeA")
+
+
+def test_no_plainly_non_black_base_loses_its_low_component(converted):
+    out, _, _ = converted
+    for stem in NON_BLACK_BASES:
+        sidecar = json.loads((out / f"{stem}.json").read_text())
+        low = sidecar["components"]["low"]
+        assert max(low["base_color"]) > 0.005, (stem, low["base_color"])
+        assert sidecar["quality"]["verdict"] != "degenerate", (stem, sidecar["quality"])
+    # Any empty low component left is said, with the input's black base as its reason.
+    for path in out.glob("*.json"):
+        if path.name == "report.json":
+            continue
+        sidecar = json.loads(path.read_text())
+        if max(sidecar["components"]["low"]["base_color"]) <= 1e-6:
+            codes = [r["code"] for r in sidecar["quality"]["reasons"]]
+            assert "low:black_base" in codes or sidecar["quality"]["verdict"] == "degenerate", (path.name, codes)
+
+
+def test_every_suspect_or_degenerate_result_is_counted(converted):
+    out, result, report = converted
+    verdicts = {}
+    for path in out.glob("*.json"):
+        if path.name != "report.json":
+            verdicts[path.stem] = json.loads(path.read_text())["quality"]["verdict"]
+    assert report["totals"]["suspect"] == sum(v == "suspect" for v in verdicts.values())
+    assert report["totals"]["degenerate"] == sum(v == "degenerate" for v in verdicts.values())
+    listed = sorted(e["quality"]["verdict"] for e in report["files"])
+    assert listed == sorted(verdicts.values())
+
+
+def test_identity_renders_reproduce_the_real_matcaps(ctx, real_matcaps, converted):
+    """Rendering each decomposition unedited at its input's disk gives the input back.
+
+    Two files stay below 40 dB, as on the paper's literal opening: the overlay of
+    vertical stripes (not a lit sphere) and the glass-like rubber gloss 04.
+    """
+    from clmatcap.appearance import Appearance
+    from clmatcap.groundtruth import inner_disk, psnr_srgb
+    from clmatcap.render import render_sphere
+
+    out, _, _ = converted
+    known_low = {"plasticity_reflection_check_vertical": 18.0, "wf_lcap_rubber_gloss_04": 29.0}
+    for path in sorted(real_matcaps.iterdir()):
+        if path.suffix.lower() not in IMAGE_SUFFIXES:
+            continue
+        sidecar = out / f"{path.stem}.json"
+        colorspace = json.loads(sidecar.read_text())["source"]["colorspace"]
+        matcap = read_matcap(path, colorspace="linear" if colorspace == "linear" else "auto")
+        app = Appearance.load(sidecar)
+        render = render_sphere(ctx, app, disk=matcap.disk)
+        db = psnr_srgb(render, matcap.rgb, inner_disk(matcap.disk))
+        assert db >= known_low.get(path.stem, 40.0), (path.stem, db)
