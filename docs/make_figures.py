@@ -2,7 +2,9 @@
 
     python docs/make_figures.py            # writes docs/images/*.png
 
-Also the variance signatures of the built-in demo's high component.
+Also the variance signatures of the built-in demo's high component, and the
+real-art figures: files the paper's literal opening empties, before (paper)
+and after (robust default); and a damaged MatCap rotated.
 
 Each row: the input MatCap, its low- and high-frequency components (MatCap
 space), and their white-balanced dual paraboloid maps (front | back), all
@@ -25,6 +27,8 @@ from clmatcap.images import write_image
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared" / "matcaps"
 EXAMPLES = ["polyscope_jade.jpg", "liltoon_matcap_metal_realistic.png", "blender53_ceramic_dark.exr"]
+COLLAPSED = ["plasticity_toon.exr", "wf_lcap_rubber_gloss_12.png", "wf_lcap_shaded_skin_tan_v2_typeA.png",
+             "plasticity_ceramic_dark.png"]
 HEIGHT = 160
 
 
@@ -54,15 +58,60 @@ def main() -> int:
         write_image(HERE / "images" / f"decomposition_{Path(name).stem}.png", row)
         timings[name] = {k: round(v, 3) for k, v in dec.timings_s.items()}
         timings[name]["nu_mu"] = {c.name: [round(c.estimate.nu, 4), round(c.estimate.mu, 3)] for c in dec.components}
-    # Fig. 4 style signatures of the built-in demo MatCap's high component
-    from clmatcap.decompose import matcap_from_array
+    # Fig. 4 style signatures of the built-in demo MatCap's high component, in a box on its key highlight
+    from clmatcap.decompose import Settings, matcap_from_array
     from clmatcap.plot import plot_signatures
     from clmatcap.synth import demo_matcap
-    demo = decompose(ctx, matcap_from_array(demo_matcap(256), name="demo"))
+    image = demo_matcap(256)
+    j, i = np.unravel_index(int(np.argmax(image.sum(axis=2))), image.shape[:2])
+    box = (int(i) - 10, int(j) - 10, int(i) + 11, int(j) + 11)
+    demo = decompose(ctx, matcap_from_array(image, name="demo"), settings=Settings(rois_high=(box,), signal="value"))
     plot_signatures(demo.high.estimate, HERE / "images" / "signatures_demo_high.png", title="demo.exr (high)")
+    timings["signature_box"] = list(box)
+    before_after(ctx)
+    damaged_rotation(ctx)
     (HERE / "images" / "timings.json").write_text(json.dumps({"device": device_name(ctx), "files": timings}, indent=2))
     print(json.dumps(timings, indent=2))
     return 0
+
+
+def before_after(ctx) -> None:
+    """Input | low (paper's opening) | low (robust) | high (robust), one row per collapsed file."""
+    from clmatcap.decompose import Settings
+
+    rows = []
+    for name in COLLAPSED:
+        paper = decompose(ctx, SHARED / name, settings=Settings(opening="blocks"))
+        robust = decompose(ctx, SHARED / name)
+        parts = [fit(robust.matcap.rgb), gap(), fit(paper.low.image), gap(), fit(robust.low.image), gap(),
+                 fit(robust.high.image)]
+        rows += [np.concatenate(parts, axis=1), np.ones((6, sum(p.shape[1] for p in parts), 3), np.float32)]
+    write_image(HERE / "images" / "real_art_before_after.png", np.concatenate(rows[:-1], axis=0))
+
+
+def damaged_rotation(ctx) -> None:
+    """A MatCap with a dark 3-px rim, its light rotated 90° about y: truth | paper's opening | robust."""
+    from clmatcap.appearance import Appearance, rotation_matrix
+    from clmatcap.conventions import Disk, disk_uv
+    from clmatcap.decompose import Settings, matcap_from_array
+    from clmatcap.groundtruth import SCENES, render_scene
+    from clmatcap.render import render_sphere
+
+    size = 256
+    scene = SCENES[0]
+    base = render_scene(scene, size)
+    disk = Disk.inscribed(size, size)
+    u, v = disk_uv(disk)
+    rim = np.clip(disk.r * (1 - np.sqrt(u * u + v * v)) / 3.0, 0, 1)[..., None]
+    scale = 0.95 / float(base["image"].max())
+    hurt = base["image"] * scale * rim
+    truth = render_scene(scene, size, rotation=rotation_matrix("y", 90))["image"] * scale
+    edit = [{"op": "rotate", "axis": "y", "degrees": 90}]
+    parts = [fit(truth), gap()]
+    for opening in ("blocks", "robust"):
+        dec = decompose(ctx, matcap_from_array(hurt, disk=disk), settings=Settings(opening=opening))
+        parts += [fit(render_sphere(ctx, Appearance.from_decomposition(dec), size, edits=edit)), gap()]
+    write_image(HERE / "images" / "damaged_rotation.png", np.concatenate(parts[:-1], axis=1))
 
 
 if __name__ == "__main__":
