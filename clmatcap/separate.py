@@ -431,7 +431,23 @@ def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None,
     untrusted = mask & (depth <= width) if ring else np.zeros_like(mask)
     if width > 0.0 and not ring:
         return untrusted  # an outline's outer pixels are the outline, not a blend
-    near = mask & (depth <= RIM_BAND_PX)
+    blend = _blend_ratios(lum, disk)
+    if blend is not None:
+        jj, ii, _, ratios = blend
+        dark = ratios < ratio
+        untrusted[jj[dark], ii[dark]] = True
+    return untrusted
+
+
+def _blend_ratios(lum: np.ndarray, disk: Disk):
+    """Pixels within ``RIM_BAND_PX`` of the rim and their ratio to the pixel ``AA_REACH_PX`` further in,
+    when the rim is blended with a dark background all round; None when it is not.
+
+    A blend darkens the whole outer ring; smooth shading darkens it only where
+    the light falls off toward the rim.
+    """
+    depth = rim_depth(disk)
+    near = (depth > 0.0) & (depth <= RIM_BAND_PX)
     jj, ii = np.nonzero(near)
     x, y = ii + 0.5 - disk.cx, jj + 0.5 - disk.cy
     rad = np.hypot(x, y)
@@ -439,13 +455,12 @@ def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None,
     xi = np.clip(np.floor(disk.cx + x * scale).astype(np.int64), 0, disk.width - 1)
     yi = np.clip(np.floor(disk.cy + y * scale).astype(np.int64), 0, disk.height - 1)
     inward = lum[yi, xi]
-    # A blend with the background darkens the whole outer ring; smooth
-    # shading darkens it only where the light falls off toward the rim.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = np.where(inward > 0, lum[jj, ii] / inward, 1.0)
     outer = depth[jj, ii] <= 1.5
-    if outer.any() and (lum[jj, ii] < AA_RATIO * inward)[outer].mean() >= AA_RING_FRACTION:
-        dark = lum[jj, ii] < ratio * inward
-        untrusted[jj[dark], ii[dark]] = True
-    return untrusted
+    if not outer.any() or np.mean(ratios[outer] < AA_RATIO) < AA_RING_FRACTION:
+        return None
+    return jj, ii, depth[jj, ii], ratios
 
 
 def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> np.ndarray:
