@@ -77,6 +77,9 @@ SCAN_ROUNDS = 2
 # nearer, the first basin is the model's; further, the image is not the model.
 RETRY_BAND = (1e-3, 0.05)
 MAX_EVALUATIONS = 150
+# Relative change of the parameters and of the cost at which a refinement stops:
+# ν to a part in 10⁴ is far finer than any MatCap tells it.
+REFINE_TOL = 1e-5
 STARTS_REFINED = 2
 # A fit whose mean squared residual is within this factor of the noise variance is final.
 NOISE_FLOOR = 1.5
@@ -340,7 +343,7 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
             x0 = z0[free]
         try:
             res = optimize.least_squares(fun, x0, jac=jac, method="lm", x_scale="jac",
-                                         max_nfev=MAX_EVALUATIONS, xtol=1e-7, ftol=1e-7)
+                                         max_nfev=MAX_EVALUATIONS, xtol=REFINE_TOL, ftol=REFINE_TOL)
         except (ValueError, np.linalg.LinAlgError) as exc:  # degenerate design
             log.debug("lobe fit from %s failed: %s", params(z0)[:nfilt], exc)
             return None
