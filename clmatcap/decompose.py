@@ -346,19 +346,24 @@ def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> No
     """Verdicts on what the components hold (module :mod:`clmatcap.quality`)."""
     lum = luminance(rgb)
     peak = float(lum[trust.trusted].max()) if trust.trusted.any() else 0.0
-    black = float(np.mean(lum[trust.trusted] <= BLACK_LEVEL * peak)) if peak > 0 else 1.0
+    bright = float(np.percentile(lum[trust.trusted], 99.0)) if trust.trusted.any() else 0.0
+    black = float(np.mean(lum[trust.trusted] <= BLACK_LEVEL * bright)) if bright > 0 else 1.0
+    # "Nearly empty" is judged against the input's typical level, not its
+    # peak: an HDR sun would make any diffuse layer look empty.
+    typical = float(np.median(lum[trust.trusted])) if trust.trusted.any() else 0.0
     low_peak = luminance(np.asarray(estimates["low"].base_color))
     if peak <= 0.0:
         for v in verdicts.values():
             v.add("degenerate", "black_input", "the input is black: nothing to decompose")
-    elif low_peak < WEAK_LOW * peak:
-        share = f"{100 * low_peak / peak:.1f}% of the input's peak"
+    elif low_peak <= 1e-4 * peak or low_peak < WEAK_LOW * typical:
+        share = (f"{100 * low_peak / typical:.1f}% of the input's median" if typical > 0
+                 else "the input's median is 0")
         if origin == "layer":
             verdicts["low"].add("suspect", "black_base", f"the file's diffuse layer is (nearly) black ({share})")
         elif black >= BLACK_FRACTION:
             verdicts["low"].add("suspect", "black_base", f"low component (nearly) empty ({share}): the input's "
                                 f"base is black ({100 * black:.0f}% of the disk)")
-        elif low_peak <= 0.0:
+        elif low_peak <= 1e-4 * peak:
             verdicts["low"].add("degenerate", "empty_low",
                                 "low component empty although the input's base is not black")
         else:
