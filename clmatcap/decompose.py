@@ -573,6 +573,7 @@ def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_lay
             "clmatcap:nu": float(est.nu), "clmatcap:mu": float(est.mu),
             "clmatcap:epsilon": float(est.epsilon), "clmatcap:signal": est.signal,
             "clmatcap:source_sha256": sha, "clmatcap:version": __version__,
+            "clmatcap:working_space": dec.settings.working_space,
         }
         write_exr(outdir / f"{stem}.{c.name}.exr", c.pmap, attributes=attributes)
         if keep_layers:
