@@ -27,7 +27,7 @@ Fit
     image noise so outliers weigh little).  Lights start at the peaks of the
     high-frequency image (the opening's high component or the artist's
     specular layer), warped with µ(ν) of the starting ν_high, plus the peak of
-    the low-frequency image.  The search has many basins, so it goes in
+    the low-frequency image (then the data's own peaks).  The search has many basins, so it goes in
     steps: lights and ν_high with ν_low held (at each of ``NU_LOW_HOLDS``),
     then, up to ``SCAN_ROUNDS`` times, a scan of ν_low on a grid with the rest
     held and a full refinement from the best two grid points; the best fit
@@ -76,6 +76,8 @@ SCAN_ROUNDS = 2
 # The second hold is tried only for fits this far from exact (unexplained fraction):
 # nearer, the first basin is the model's; further, the image is not the model.
 RETRY_BAND = (1e-3, 0.05)
+# A light is added where the model falls shortest for fits this far from exact.
+GREEDY_BAND = (1e-3, 0.1)
 MAX_EVALUATIONS = 150
 # Relative change of the parameters and of the cost at which a refinement stops:
 # ν to a part in 10⁴ is far finer than any MatCap tells it.
@@ -147,11 +149,27 @@ def trusted_samples(lum: np.ndarray, disk: Disk, trusted: np.ndarray, *, stride:
 
 
 def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
-    """Pixels far from their 3×3 median: dead pixels, specks, isolated outline dots."""
-    med = ndimage.median_filter(np.where(mask, lum, np.nan), size=3, mode="nearest")
-    med = np.where(np.isfinite(med), med, lum)
+    """Pixels far from the median of their 3×3 neighbourhood (in the mask): dead pixels, specks.
+
+    The median lies between the window's minimum and maximum, so only pixels
+    that far from one of those (cheap, separable filters) can qualify; the
+    exact median is taken for those alone.
+    """
     scale = max(sigma, 1e-3 * float(np.max(np.abs(lum[mask])) if mask.any() else 1.0))
-    return mask & (np.abs(lum - med) > OUTLIER_NOISE * scale)
+    limit = OUTLIER_NOISE * scale
+    values = np.where(mask, lum, np.nan).astype(np.float64)
+    low = ndimage.minimum_filter(np.where(mask, lum, np.inf), size=3, mode="nearest")
+    high = ndimage.maximum_filter(np.where(mask, lum, -np.inf), size=3, mode="nearest")
+    rows, cols = np.nonzero(mask & ((lum - low > limit) | (high - lum > limit)))
+    out = np.zeros(mask.shape, bool)
+    if rows.size == 0:
+        return out
+    padded = np.pad(values, 1, constant_values=np.nan)
+    window = np.stack([padded[rows + dy, cols + dx] for dy in range(3) for dx in range(3)], axis=1)
+    median = np.nanmedian(window, axis=1)
+    far = np.abs(lum[rows, cols] - median) > limit
+    out[rows[far], cols[far]] = True
+    return out
 
 
 def _peaks(image: np.ndarray, disk: Disk, trusted: np.ndarray, count: int) -> list[tuple[int, int]]:
@@ -241,8 +259,11 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
     mask = trusted & (disk_uv(disk)[0] ** 2 + disk_uv(disk)[1] ** 2 < 1.0)
     if mask.sum() < 32:
         return None
-    sigma = noise_sigma(lum, mask) if noise is None else float(noise)
-    mask = mask & ~outlier_mask(lum, mask, sigma)
+    if noise is None:  # a caller that passes the noise level has left its outliers out already
+        sigma = noise_sigma(lum, mask)
+        mask = mask & ~outlier_mask(lum, mask, sigma)
+    else:
+        sigma = float(noise)
     sharpest = nu_high_start if "high" in filters else NU_LOW_HOLDS[-1]
     stride_density = max(1, int(math.sqrt(mask.sum() / SAMPLES_TARGET)))
     stride_detail = max(1, int(math.sqrt(sharpest) * disk.r / SAMPLES_PER_STD))
@@ -255,10 +276,13 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
 
     mu_h0 = mu_of_nu(nu_high_start)
     starts: list[tuple[float, float]] = []
-    for seed, mu0 in ((seeds_high, mu_h0), (seeds_low, mu_of_nu(0.6))):
+    # Highlights place lights best; a weak, broad highlight may be gone from
+    # the high-frequency image, so the data's own peaks come next.
+    seeds = ((seeds_high, mu_h0, MAX_LIGHTS), (lum, mu_h0, MAX_LIGHTS), (seeds_low, mu_of_nu(0.6), 1))
+    for seed, mu0, count in seeds:
         if seed is None:
             continue
-        for r, c in _peaks(seed, disk, mask, MAX_LIGHTS if seed is seeds_high else 1):
+        for r, c in _peaks(seed, disk, mask, count):
             th, ph = _warp_one(_pixel_normal(disk, r, c), mu0)
             if all(math.hypot(th - a, (ph - b) * math.sin(th)) > 0.15 for a, b in starts):
                 starts.append((th, ph))
@@ -360,8 +384,8 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
     # at a middling value, (2) scan ν_low on a grid with those held (each
     # step is one non-negative solve), (3) refine everything from the best
     # few grid points.
-    def start(nu_low: float) -> np.ndarray:
-        return np.concatenate([unparams(np.array([nu_low if f == "low" else nu_h for f in filters])), angles0])
+    def start(nu_low: float, angles: np.ndarray) -> np.ndarray:
+        return np.concatenate([unparams(np.array([nu_low if f == "low" else nu_h for f in filters])), angles])
 
     var = float(np.var(data))
 
@@ -371,14 +395,15 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
     def settled(res) -> bool:
         return 2.0 * res.cost <= NOISE_FLOOR * data.size * (sigma / weight_scale) ** 2 + 1e-9 * data.size
 
-    if "low" not in filters:
-        best = refine(start(NU_LOW_HOLDS[0]))
-    else:
+    def search(angles: np.ndarray):
+        """Steps (1)-(3) from lights at ``angles``; the best refinement, or None."""
+        if "low" not in filters:
+            return refine(start(NU_LOW_HOLDS[0], angles))
         low = filters.index("low")
         grid_nu = np.geomspace(NU_LOW_BOUNDS[0], NU_LOW_BOUNDS[1], NU_LOW_GRID)
         best = None
         for hold in NU_LOW_HOLDS:
-            placed = refine(start(hold), free=np.arange(angles0.size + nfilt) != low)
+            placed = refine(start(hold, angles), free=np.arange(angles.size + nfilt) != low)
             if placed is None:
                 continue
             if best is None or placed.cost < best.cost:
@@ -400,9 +425,25 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
                 base = best.x
             if settled(best) or not RETRY_BAND[0] < unexplained(best) < RETRY_BAND[1]:
                 break  # at the noise floor, or so far from the model that another basin will not matter
+        return best
+
+    best = search(angles0)
+    # A light whose highlight merged into another's leaves no peak to seed it:
+    # for a near-model fit, one more light goes where the model falls shortest.
+    if best is not None and "high" in filters and angles0.size // 2 <= MAX_LIGHTS \
+            and GREEDY_BAND[0] < unexplained(best) < GREEDY_BAND[1]:
+        p = params(best.x)
+        shortfall = -solve(p)[1]
+        where = int(np.argmax(shortfall))
+        mu_high = mu_of_nu(float(p[filters.index("high")]))
+        th, ph = _warp_one(normals[where], mu_high)
+        more = search(np.concatenate([p[nfilt:], [th, ph]]))
+        if more is not None and more.cost < best.cost:
+            best = more
     if best is None:
         return None
     best.x = params(best.x)
+    k = (best.x.size - nfilt) // 2
     log.debug("lobe fit: cost %.3g after %d evaluations (%s)", best.cost, best.nfev, best.message)
     coef, resid = solve(best.x)
     var = float(np.var(data))
