@@ -395,12 +395,22 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
     def settled(res) -> bool:
         return 2.0 * res.cost <= NOISE_FLOOR * data.size * (sigma / weight_scale) ** 2 + 1e-9 * data.size
 
+    def scan(res):
+        """ν_low over a grid with the rest of ``res`` held, then a full refinement from the best point."""
+        low = filters.index("low")
+        grid = []
+        for nu_l in np.geomspace(NU_LOW_BOUNDS[0], NU_LOW_BOUNDS[1], NU_LOW_GRID):
+            z = res.x.copy()
+            z[low] = unparams(np.array([nu_l if f == "low" else 0.01 for f in filters]))[low]
+            grid.append(z)
+        found = [r for r in (refine(z) for z in sorted(grid, key=cost)[:STARTS_REFINED]) if r is not None]
+        return min(found, key=lambda r: r.cost, default=None)
+
     def search(angles: np.ndarray):
         """Steps (1)-(3) from lights at ``angles``; the best refinement, or None."""
         if "low" not in filters:
             return refine(start(NU_LOW_HOLDS[0], angles))
         low = filters.index("low")
-        grid_nu = np.geomspace(NU_LOW_BOUNDS[0], NU_LOW_BOUNDS[1], NU_LOW_GRID)
         best = None
         for hold in NU_LOW_HOLDS:
             placed = refine(start(hold, angles), free=np.arange(angles.size + nfilt) != low)
@@ -408,21 +418,13 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
                 continue
             if best is None or placed.cost < best.cost:
                 best = placed
-            base = placed.x
             for _ in range(SCAN_ROUNDS):
-                grid = []
-                for nu_l in grid_nu:
-                    z = base.copy()
-                    z[low] = unparams(np.array([nu_l if f == "low" else 0.01 for f in filters]))[low]
-                    grid.append(z)
-                improved = False
-                for z in sorted(grid, key=cost)[:STARTS_REFINED]:
-                    res = refine(z)
-                    if res is not None and res.cost < 0.999 * best.cost:
-                        best, improved = res, True
-                if not improved or settled(best):
+                better = scan(best if best.cost < placed.cost else placed)
+                if better is None or better.cost >= 0.999 * best.cost:
                     break
-                base = best.x
+                best = better
+                if settled(best):
+                    break
             if settled(best) or not RETRY_BAND[0] < unexplained(best) < RETRY_BAND[1]:
                 break  # at the noise floor, or so far from the model that another basin will not matter
         return best
@@ -437,7 +439,9 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
         where = int(np.argmax(shortfall))
         mu_high = mu_of_nu(float(p[filters.index("high")]))
         th, ph = _warp_one(normals[where], mu_high)
-        more = search(np.concatenate([p[nfilt:], [th, ph]]))
+        more = refine(np.concatenate([best.x, [th, ph]]))
+        if more is not None and "low" in filters:
+            more = min((r for r in (more, scan(more)) if r is not None), key=lambda r: r.cost)
         if more is not None and more.cost < best.cost:
             best = more
     if best is None:
