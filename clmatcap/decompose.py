@@ -2,10 +2,15 @@
 
 Stages, in order (each timed):
 
-``read``      the image in linear light and its sphere's disk (:mod:`clmatcap.images`);
-``separate``  low/high components by the hemispherical opening (§4.1,
-              :mod:`clmatcap.separate`), unless the file holds the artist's layers;
-``estimate``  per component α0, ν, µ from variance signatures (§3, :mod:`clmatcap.estimate`);
+``read``      the image in the working space, its sphere's disk (:mod:`clmatcap.images`),
+              JPEG inputs lightly smoothed;
+``separate``  low/high components by the hemispherical opening over trusted
+              sources (§4.1, :mod:`clmatcap.separate`), unless the file holds
+              the artist's layers;
+``estimate``  per component α0, ν, µ: by the fit of the §3 model
+              (:mod:`clmatcap.lobes`), or by variance signatures in user boxes
+              (§3.3, :mod:`clmatcap.estimate`); and the quality verdicts
+              (:mod:`clmatcap.quality`);
 ``unwarp``    per component, divide by α0 and unwarp with µ into a dual
               paraboloid map (§4.2, :mod:`clmatcap.paraboloid`);
 ``inpaint``   fill the blind spot (§4.2, :mod:`clmatcap.inpaint`);

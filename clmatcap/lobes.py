@@ -22,25 +22,29 @@ Model
 
 Fit
     Variable projection: for given (ν_low, ν_high, l_1..l_K) the amplitudes
-    are the non-negative least-squares solution, so only 2 + 2K numbers are
-    searched (scipy's trust-region least squares, soft-L1 loss scaled to the
-    image noise so outliers weigh little).  Lights start at the peaks of the
-    high-frequency image (the opening's high component or the artist's
-    specular layer), warped with µ(ν) of the starting ν_high, plus the peak of
-    the low-frequency image (then the data's own peaks).  The search has many basins, so it goes in
-    steps: lights and ν_high with ν_low held (at each of ``NU_LOW_HOLDS``),
-    then, up to ``SCAN_ROUNDS`` times, a scan of ν_low on a grid with the rest
-    held and a full refinement from the best two grid points; the best fit
-    wins, and a fit at the noise floor ends the search.  A component given on its own (an artist's layer) is fitted
-    with one filter.
+    are the non-negative least-squares solution (:func:`nonnegative_lstsq`),
+    so only 2 + 2K numbers are searched, by MINPACK's Levenberg-Marquardt
+    with ν on a logistic scale between its bounds.  Lights start at the peaks
+    of the high-frequency image (the opening's high component or the artist's
+    specular layer), then of the data itself, then of the low-frequency
+    image, warped with µ of the starting ν.  The search has many basins, so
+    it goes in steps: lights and ν_high placed with ν_low held (at each of
+    ``NU_LOW_HOLDS``, the second only for near-model fits), then up to
+    ``SCAN_ROUNDS`` times a scan of ν_low on a grid with the rest held and a
+    refinement of everything from the best point.  A near-model fit that
+    still falls short gets one more light where its shortfall is largest
+    (a light whose highlight merged into another's leaves no peak to seed
+    it).  A fit at the noise floor ends the search.  A component given on
+    its own (an artist's layer) is fitted with one filter.
 
 Samples
     Disk pixels, taken on a grid thinned so that about ``SAMPLES_TARGET``
     remain (point samples, so the thinning adds no blur), but never so thin
     that the sharpest starting lobe spans fewer than ``SAMPLES_PER_STD``
-    samples per standard deviation, nor thicker than ``SAMPLES_MAX``.  Untrusted pixels are left out: the rim
-    band, clamped (saturated) pixels, and isolated outliers (dead pixels,
-    specks: more than ``OUTLIER_NOISE`` noise levels from their 3×3 median).
+    samples per standard deviation, nor thicker than ``SAMPLES_MAX``.
+    Untrusted pixels are left out by the caller (:func:`clmatcap.decompose.trust_map`:
+    the rim band, clamped pixels); isolated outliers (dead pixels, specks:
+    more than ``OUTLIER_NOISE`` noise levels from their 3×3 median) too.
 
 Result
     ν_low, ν_high, the light directions and amplitudes, and the fraction of

@@ -29,10 +29,10 @@ takes its minimum over *trusted* sources only:
 The dilation is the paper's, over every pixel, and the result is clipped to
 the input (the closing only raises sources, so the opening of the trusted
 sources may exceed the input at a dark speck: there the low component is the
-input and the high component 0).  On a clean MatCap the closing changes
-nothing and the rim band holds no source the minimum needs, so the result is
-the exact opening (``tests/test_separate.py`` states and checks the
-tolerance).  ``sources="all"`` is the paper's literal opening.
+input and the high component 0).  On a clean MatCap the rim is trusted and
+the closing changes next to nothing, so the result stays within a stated
+tolerance of the exact opening (``tests/test_real_art.py``: mean ≤ 0.1 %,
+max ≤ 5 % of the peak).  ``sources="all"`` is the paper's literal opening.
 
 Two exact evaluations share ``kernels/morphology.cl``:
 
