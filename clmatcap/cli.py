@@ -140,11 +140,12 @@ def _given(click_ctx, name: str) -> bool:
               help="Run the opening even on EXRs that hold Blender's diffuse/specular layers.")
 @click.option("--disk", type=DISK, default=None, help="The sphere's disk in pixels, CX,CY,R (default: detected).")
 @click.option("--roi-low", "rois_low", type=BOX, multiple=True,
-              help="ROI for the low component's variance, X0,Y0,X1,Y1 (end exclusive); repeatable.  "
-                   "Default: found automatically.")
+              help="ROI for the low component's variance, X0,Y0,X1,Y1 (end exclusive); repeatable: ν is "
+                   "then read from the paper's variance signatures in it.  Default: the fit of the paper's "
+                   "filter model over the whole disk.")
 @click.option("--roi-high", "rois_high", type=BOX, multiple=True, help="ROI for the high component; repeatable.")
 @click.option("--signal", type=click.Choice(CHOICES["signal"]), default="auto", show_default=True,
-              help="Signal whose variance signatures give ν in user ROIs: R, its θ-derivative R′, or per pixel "
+              help="Signal whose variance signatures give ν in user ROIs: R, its θ-derivative R′, or per box "
                    "the one that fits the feature.")
 @click.option("--signal-low", "signal_low", type=click.Choice(CHOICES["signal_low"]), default=None,
               help="--signal for the low component only.")
