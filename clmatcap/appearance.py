@@ -146,27 +146,21 @@ class Appearance:
         from .sidecar import read_sidecar
 
         sidecar_path = Path(sidecar_path)
-        try:
-            data = read_sidecar(sidecar_path)
-        except ValueError as exc:
-            raise InputError(str(exc)) from exc
+        data = read_sidecar(sidecar_path)  # InputError naming the file when it is not a sidecar
         layers = []
         for name in LAYER_NAMES:
-            try:
-                entry = data["components"][name]
-                exr = sidecar_path.parent / entry["file"]
-                params = (entry["base_color"], float(entry["nu"]), float(entry["mu"]))
-            except (KeyError, TypeError, ValueError) as exc:
-                raise InputError(f"{sidecar_path}: component {name!r} is incomplete: {exc}") from exc
+            # Checked here, one line naming the file and the field, rather than left to Layer() or numpy:
+            # a hostile or hand-edited sidecar otherwise ended in a traceback (or, for a base_color
+            # string such as "123", in silently wrong colours).
+            file, base_color, nu, mu, silhouette = _component_entry(sidecar_path, data, name)
+            exr = sidecar_path.parent / file
             if not exr.is_file():
                 raise InputError(f"{exr}: EXR of component {name!r} named by {sidecar_path} not found")
             pmap, _ = read_exr(exr)
-            if pmap.ndim != 3 or pmap.shape[2] < 3 or pmap.shape[1] != 2 * pmap.shape[0]:
+            if pmap.ndim != 3 or pmap.shape[2] < 3 or pmap.shape[1] != 2 * pmap.shape[0] or pmap.shape[0] < 2:
                 raise InputError(f"{exr}: not a 2S x S dual paraboloid map (shape {pmap.shape})")
-            layer = Layer(name=name, pmap=pmap[:, :, :3], base_color=params[0], nu=params[1], mu=params[2])
-            render = (data.get("render") or {}).get(name) or {}
-            if render.get("silhouette"):
-                layer.silhouette = dict(render["silhouette"])
+            layer = Layer(name=name, pmap=pmap[:, :, :3], base_color=base_color, nu=nu, mu=mu)
+            layer.silhouette = silhouette
             layers.append(layer)
         return cls(low=layers[0], high=layers[1], sidecar=data, path=sidecar_path)
 
@@ -242,6 +236,51 @@ class Appearance:
             data.pop("render", None)
         write_json_atomic(outdir / f"{stem}.json", data)
         return data
+
+
+def _number(value) -> bool:
+    """A finite JSON number (not a bool, not a string that looks like one)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _component_entry(sidecar_path: Path, data: dict, name: str):
+    """``(file, base_color, nu, mu, silhouette)`` of a sidecar's component, checked.
+
+    Raises
+    ------
+    InputError
+        ``PATH: component 'low': mu must be a number in [0, 1]`` and the like.
+    """
+    def bad(why: str) -> InputError:
+        return InputError(f"{sidecar_path}: component {name!r}: {why}")
+
+    components = data.get("components")
+    if not isinstance(components, dict):
+        raise InputError(f"{sidecar_path}: not a clmatcap sidecar: no 'components' object")
+    entry = components.get(name)
+    if not isinstance(entry, dict):
+        raise bad("missing (or not an object)")
+    file = entry.get("file")
+    if not isinstance(file, str) or not file.strip():
+        raise bad("file must be the name of its EXR")
+    base = entry.get("base_color")
+    if not isinstance(base, list) or len(base) != 3 or not all(_number(c) for c in base):
+        raise bad("base_color must be a list of 3 numbers")
+    nu, mu = entry.get("nu"), entry.get("mu")
+    if not (_number(nu) and nu >= 0):
+        raise bad("nu must be a number >= 0")
+    if not (_number(mu) and 0.0 <= mu <= 1.0):
+        raise bad("mu must be a number in [0, 1]")
+    render = data.get("render")
+    render = render.get(name) if isinstance(render, dict) else None
+    silhouette = render.get("silhouette") if isinstance(render, dict) else None
+    if silhouette:
+        if not isinstance(silhouette, dict) or not all(_number(silhouette.get(k)) for k in ("theta0", "m1", "alpha1")):
+            raise InputError(f"{sidecar_path}: render.{name}.silhouette must hold numbers theta0, m1 and alpha1")
+        silhouette = dict(silhouette)
+    else:
+        silhouette = None
+    return file, [float(c) for c in base], float(nu), float(mu), silhouette
 
 
 # ------------------------------------------------------------------ map resampling (numpy)

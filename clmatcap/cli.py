@@ -508,8 +508,10 @@ def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file
         edits = edits + [parse_rotate(spec) for spec in rotations]
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--rotate") from None
-    cl_ctx = _context(click_ctx)
+    # The sidecar first: a wrong file (an image, a hostile sidecar) is one InputError line naming it,
+    # which FriendlyGroup prints, and needs no OpenCL device to say so.
     appearance = Appearance.load(sidecar)
+    cl_ctx = _context(click_ctx)
     try:
         edited = apply_edits(cl_ctx, appearance, edits,
                              base_dir=edit_file.parent if edit_file is not None else None)
@@ -590,8 +592,10 @@ def bake(click_ctx, sidecar, output, size, rotations, edit_file, turntable):
     if output.suffix.lower() not in IMAGE_SUFFIXES + (".exr",):
         raise click.BadParameter(f"{output}: use {', '.join(IMAGE_SUFFIXES)} or .exr", param_hint="-o")
     edits = _edits_from_options(edit_file, rotations)
-    cl_ctx = _context(click_ctx)
+    # The sidecar first: a wrong file (an image, a hostile sidecar) is one InputError line naming it,
+    # which FriendlyGroup prints, and needs no OpenCL device to say so.
     appearance = Appearance.load(sidecar)
+    cl_ctx = _context(click_ctx)
     base_dir = edit_file.parent if edit_file is not None else None
     try:
         if turntable:
@@ -633,8 +637,10 @@ def envmap(click_ctx, sidecar, output, component, width, rotations, edit_file):
     if width is not None and width % 2:
         raise click.BadParameter(f"{width}: the width must be even", param_hint="--width")
     edits = _edits_from_options(edit_file, rotations)
-    cl_ctx = _context(click_ctx)
+    # The sidecar first: a wrong file (an image, a hostile sidecar) is one InputError line naming it,
+    # which FriendlyGroup prints, and needs no OpenCL device to say so.
     appearance = Appearance.load(sidecar)
+    cl_ctx = _context(click_ctx)
     try:
         path = write_env(cl_ctx, appearance, output, component=component, width=width, edits=edits,
                          base_dir=edit_file.parent if edit_file is not None else None)

@@ -120,11 +120,16 @@ class Source:
         Its folder relative to the output folder (``.`` for the top).
     exists : bool
         False for a path named explicitly that does not exist (reported as failed).
+    error : str or None
+        Set (with ``exists=False``) for a folder discovery could not read:
+        the reason its job fails with, e.g. ``cannot read folder: permission denied``.
     """
 
     path: Path
     subdir: Path = Path(".")
     exists: bool = True
+    #: Why discovery could not use this path (a folder it cannot read); the job then fails with it.
+    error: str | None = None
 
 
 def _glob_root(pattern: str) -> Path:
@@ -149,10 +154,34 @@ def _inside(path: str | os.PathLike, folders: set[str]) -> bool:
     return any(text == f or text.startswith(f.rstrip("/") + "/") for f in folders)
 
 
-def _walk(root: Path, skip_dirs: set[str]) -> list[Path]:
-    """Image files below ``root``, in sorted order, without hidden entries or our outputs."""
+def _read_error(exc: OSError) -> str:
+    """``cannot read folder: permission denied``: one line for a folder listing that failed."""
+    why = "permission denied" if isinstance(exc, PermissionError) else (exc.strerror or type(exc).__name__).lower()
+    return f"cannot read folder: {why}"
+
+
+def _walk(root: Path, skip_dirs: set[str], errors: list | None = None) -> list[Path]:
+    """Image files below ``root``, in sorted order, without hidden entries or our outputs.
+
+    Symlinked folders are not followed (``os.walk``'s default), and a folder
+    whose resolved path was already walked is not walked again (a bind mount
+    or a symlinked root could otherwise loop).  A folder that cannot be
+    listed is appended to ``errors`` as ``(path, reason)`` instead of being
+    skipped silently, so the run reports it as failed.
+    """
     found = []
-    for folder, dirs, files in os.walk(root):
+    visited: set[str] = set()
+
+    def failed(exc: OSError) -> None:
+        if errors is not None:
+            errors.append((Path(exc.filename if exc.filename is not None else root), _read_error(exc)))
+
+    for folder, dirs, files in os.walk(root, onerror=failed):
+        real = os.path.realpath(folder)
+        if real in visited:
+            dirs[:] = []
+            continue
+        visited.add(real)
         dirs[:] = sorted(d for d in dirs if not d.startswith(".")
                          and normalise(os.path.join(folder, d)) not in skip_dirs)
         names = set(files)
@@ -166,6 +195,115 @@ def _walk(root: Path, skip_dirs: set[str]) -> list[Path]:
                 continue
             found.append(Path(folder) / name)
     return found
+
+
+def _listdir(folder: str, errors: list) -> list:
+    """``os.scandir`` entries of a folder, sorted by name; a failure is recorded in ``errors``."""
+    try:
+        with os.scandir(folder or ".") as it:
+            return sorted(it, key=lambda e: e.name)
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+    except OSError as exc:
+        errors.append((Path(folder or "."), _read_error(exc)))
+        return []
+
+
+def _recursive_dirs(base: str, errors: list) -> list[str]:
+    """``base`` and every non-hidden folder below it, as ``**`` matches them.
+
+    Unlike :func:`glob.glob`, symlinked folders are not followed (two
+    symlinks to ``.`` made glob's ``**`` run for ever), and each resolved
+    folder is visited once.
+    """
+    out, stack, visited = [], [base], set()
+    while stack:
+        folder = stack.pop()
+        real = os.path.realpath(folder or ".")
+        if real in visited:
+            continue
+        visited.add(real)
+        out.append(folder)
+        subs = []
+        for entry in _listdir(folder, errors):
+            try:
+                if entry.name.startswith(".") or not entry.is_dir(follow_symlinks=False):
+                    continue
+            except OSError:
+                continue
+            subs.append(os.path.join(folder, entry.name))
+        stack.extend(reversed(subs))
+    return out
+
+
+def _expand_glob(pattern: str, errors: list) -> list[str]:
+    """The paths matching a glob, as :func:`glob.glob` with ``recursive=True`` gives them.
+
+    Component by component: a wildcard-free part (``..`` included) is joined
+    as it is, ``*``/``?``/``[...]`` match names in the folder (hidden ones
+    only when the part starts with ``.``), ``**`` matches the folder and
+    every folder below it without following symlinked folders.  Folders that
+    cannot be listed go to ``errors`` as ``(path, reason)``.
+    """
+    import fnmatch
+
+    path = Path(pattern)
+    parts = list(path.parts[1:] if path.anchor else path.parts)
+    current = [path.anchor]  # "" for a relative pattern: os.path.join("", name) is name
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        found: list[str] = []
+        for base in current:
+            if part == "**":
+                dirs = _recursive_dirs(base, errors)
+                found.extend(dirs)
+                if last:  # a trailing ** also matches the files below
+                    for d in dirs:
+                        found.extend(os.path.join(d, e.name) for e in _listdir(d, errors)
+                                     if not e.name.startswith(".") and not e.is_dir())
+            elif not has_glob(part):
+                candidate = os.path.join(base, part)
+                if os.path.lexists(candidate):
+                    found.append(candidate)
+            else:
+                found.extend(os.path.join(base, e.name) for e in _listdir(base, errors)
+                             if (part.startswith(".") or not e.name.startswith("."))
+                             and fnmatch.fnmatchcase(e.name, part))
+        # Only folders can hold the next part (a symlinked folder named by * is still taken, as glob does:
+        # one level, no recursion, so no loop).
+        current = found if last else [f for f in found if os.path.isdir(f or ".")]
+    return sorted(set(f or "." for f in current))
+
+
+def _mirror_dir(file: str | os.PathLike, root: str | os.PathLike) -> Path:
+    """Where ``file``'s outputs go below the output folder: its folder relative to ``root``.
+
+    Both are normalised first (absolute, ``..`` resolved), so a glob such as
+    ``lib/*/../../x/*.exr`` cannot produce a relative path that climbs out of
+    the output folder.  A file not below ``root`` goes to the top of the output
+    folder (``.``): never outside it.
+    """
+    parent = os.path.normpath(os.path.abspath(os.path.dirname(os.fspath(file))))
+    top = os.path.normpath(os.path.abspath(root))
+    try:
+        rel = os.path.relpath(parent, top)
+    except ValueError:  # another drive (Windows)
+        return Path(".")
+    if rel == os.curdir:
+        return Path(".")
+    if os.path.isabs(rel) or rel == os.pardir or rel.startswith(os.pardir + os.sep):
+        log.debug("%s: not below %s; its outputs go to the top of the output folder", file, root)
+        return Path(".")
+    return Path(rel)
+
+
+def _display_path(match: str) -> Path:
+    """A glob match, normalised (``a/b/../c`` -> ``a/c``) when that names the same file."""
+    norm = os.path.normpath(match)
+    try:
+        return Path(norm) if norm == match or os.path.samefile(norm, match) else Path(match)
+    except OSError:
+        return Path(match)
 
 
 def discover(inputs, *, base: str | os.PathLike | None = None, outdir: str | os.PathLike | None = None,
@@ -189,9 +327,10 @@ def discover(inputs, *, base: str | os.PathLike | None = None, outdir: str | os.
     -------
     list of Source
         In input order, each folder's files sorted; a file reached twice is
-        kept once.  Missing explicit paths come back with ``exists=False``.
+        kept once.  Missing explicit paths come back with ``exists=False``, and
+        so do folders that cannot be read (with ``error`` set).  Symlinked
+        folders are not followed by folder walks or ``**``.
     """
-    import glob
 
     skip_dirs = {normalise(outdir)} if outdir is not None else set()
     sources: list[Source] = []
@@ -213,39 +352,39 @@ def discover(inputs, *, base: str | os.PathLike | None = None, outdir: str | os.
         path = Path(text)
         if base is not None and not path.is_absolute():
             path = Path(base) / path
+        errors: list[tuple[Path, str]] = []
         if has_glob(text) and not path.exists():
-            matches = sorted(glob.glob(os.fspath(path), recursive=True))
+            # Our own expansion, not glob.glob: its ** follows symlinked folders (loops ran for ever).
+            # Matches are normalised, so that `..` after a wildcard leaves no `..` in them.
+            matches = [_display_path(m) for m in _expand_glob(os.fspath(path), errors)]
             root = _glob_root(os.fspath(path))
-            files = [Path(m) for m in matches if os.path.isfile(m) and not Path(m).name.startswith(".")
-                     and is_image_name(m) and not _inside(m, skip_dirs)
-                     and not _is_our_output(Path(m).name, {p.name for p in Path(m).parent.glob("*.json")})]
-            dirs = [Path(m) for m in matches if os.path.isdir(m) and not _inside(m, skip_dirs)]
-            if not files and not dirs:
+            files = [m for m in matches if m.is_file() and not m.name.startswith(".")
+                     and is_image_name(m.name) and not _inside(m, skip_dirs)
+                     and not _is_our_output(m.name, {p.name for p in m.parent.glob("*.json")})]
+            dirs = [m for m in matches if m.is_dir() and not _inside(m, skip_dirs)]
+            if not files and not dirs and not errors:
                 log.warning("%s: matches no image file", text)
             for f in files:
-                sub = _relative_dir(f, root)
-                add(Source(f, sub))
+                add(Source(f, _mirror_dir(f, root)))
             for d in dirs:
-                for f in _walk(d, skip_dirs):
-                    add(Source(f, _relative_dir(f, root)))
+                for f in _walk(d, skip_dirs, errors):
+                    add(Source(f, _mirror_dir(f, root)))
         elif path.is_dir():
-            files = _walk(path, skip_dirs)
-            if not files:
+            files = _walk(path, skip_dirs, errors)
+            if not files and not errors:
                 log.warning("%s: holds no image file", text)
             for f in files:
-                add(Source(f, _relative_dir(f, path)))
+                add(Source(f, _mirror_dir(f, path)))
         elif path.exists():
             add(Source(path, Path(".")))
         else:
             add(Source(path, Path("."), exists=False))
+        # Folders that could not be listed fail as inputs of their own (a run that silently skipped
+        # them reported "0 failed"); a folder met twice is reported once, by add().
+        for folder, reason in errors:
+            log.warning("%s: %s", folder, reason)
+            add(Source(folder, Path("."), exists=False, error=reason))
     return sources
-
-
-def _relative_dir(file: Path, root: Path) -> Path:
-    try:
-        return Path(os.path.relpath(file.parent, root)) if file.parent != root else Path(".")
-    except ValueError:  # another drive (Windows)
-        return Path(".")
 
 
 def _same_image(a: Path, b: Path) -> bool:
@@ -326,6 +465,9 @@ class Job:
         A rename after a name clash.
     exists : bool
         False when the input path does not exist.
+    error : str or None
+        Why it fails without being tried (a folder discovery could not read);
+        None means "no such file or directory" when ``exists`` is False.
     """
 
     index: int
@@ -338,6 +480,7 @@ class Job:
     note: str | None = None
     exists: bool = True
     attempts: int = 0
+    error: str | None = None
 
     @property
     def output(self) -> Path:
@@ -385,6 +528,8 @@ def plan_jobs(sources, outdir: str | os.PathLike, settings_for) -> list[Job]:
 
     groups: dict[tuple[str, str], list] = collections.defaultdict(list)
     for e in entries:
+        if getattr(e[5], "error", None) is not None:  # an unreadable folder writes nothing: it must not rename real inputs
+            continue
         groups[(e[0], e[1])].append(e)
     taken: dict[str, set[str]] = collections.defaultdict(set)
     for (folder, stem_cf), members in groups.items():
@@ -416,11 +561,16 @@ def plan_jobs(sources, outdir: str | os.PathLike, settings_for) -> list[Job]:
     jobs = []
     for e in entries:
         src = e[5]
-        stem, note = names[id(src)]
+        stem, note = names.get(id(src), (src.path.name, None))
         settings, skip, skip_note = settings_for(src.path)
-        folder = outdir / src.subdir if os.fspath(src.subdir) != "." else outdir
+        sub = Path(src.subdir)
+        if sub.is_absolute() or os.pardir in sub.parts:  # never write outside outdir, whoever made the Source
+            log.debug("%s: subfolder %s is not below the output folder; using its top", src.path, sub)
+            sub = Path(".")
+        folder = outdir / sub if os.fspath(sub) != "." else outdir
         jobs.append(Job(index=len(jobs), source=src.path, outdir=folder, stem=stem, settings=settings,
-                        skip_reason=skip_note if skip else None, note=note, exists=src.exists))
+                        skip_reason=skip_note if skip else None, note=note, exists=src.exists,
+                        error=getattr(src, "error", None)))
     return jobs
 
 
@@ -1029,7 +1179,7 @@ def run_jobs(jobs: list[Job], executor_factory, *, force: bool = False, progress
         if job.skip_reason is not None:
             finish(Outcome(job, "skipped", job.skip_reason), worked=False)
         elif not job.exists:
-            finish(Outcome(job, "failed", "no such file or directory"), worked=False)
+            finish(Outcome(job, "failed", job.error or "no such file or directory"), worked=False)
         else:
             current = None if force else up_to_date(job)
             if current is not None:

@@ -73,14 +73,35 @@ def write_json_atomic(path: str | os.PathLike, data: dict) -> None:
 
 
 def read_sidecar(path: str | os.PathLike) -> dict:
-    """Load a sidecar; raises ValueError naming the file when it is not one of ours."""
+    """Load a sidecar.
+
+    Raises
+    ------
+    InputError
+        (a ValueError) ``PATH: not a clmatcap sidecar: <reason>`` when the file
+        cannot be read, is not UTF-8 JSON (an image given by mistake) or is
+        not of this schema; ``PATH: cannot read sidecar: <reason>`` when it is
+        missing or unreadable.  Always one line naming the file.
+    """
+    from .errors import InputError
+
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not a readable sidecar: {exc}") from exc
-    if not isinstance(data, dict) or data.get("schema") != SCHEMA_ID:
-        raise ValueError(f"{path}: not a clmatcap sidecar (schema is not {SCHEMA_ID})")
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read sidecar: {(exc.strerror or str(exc)).lower()}") from exc
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:  # a ValueError, but its text names no file (a PNG given by mistake)
+        raise InputError(f"{path}: not a clmatcap sidecar: not UTF-8 text (an image? give NAME.json)") from exc
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not a clmatcap sidecar: not JSON ({exc.msg} at line {exc.lineno})") from exc
+    except RecursionError as exc:  # deeply nested arrays
+        raise InputError(f"{path}: not a clmatcap sidecar: JSON nested too deeply") from exc
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: not a clmatcap sidecar: not a JSON object")
+    if data.get("schema") != SCHEMA_ID:
+        raise InputError(f"{path}: not a clmatcap sidecar: schema is not {SCHEMA_ID}")
     return data
 
 

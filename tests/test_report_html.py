@@ -179,7 +179,7 @@ def test_hostile_sidecar_and_run_report_are_escaped(ctx, tmp_path):
     low = sidecar["components"]["low"]
     low["rois"] = [[SCRIPT, 1, 2, 3], [1, 2, ATTRIBUTE, 4], "nope", [1, 2, 3, float("inf")]]
     low["warnings"] = [SCRIPT]
-    sidecar["components"]["high"]["base_color"] = [float("nan"), 0.5, 0.5]
+    sidecar["components"]["high"]["base_color"] = [50.0, 0.5, 0.5]        # finite, out of range: still a row
     sidecar["quality"] = {"verdict": SCRIPT, "reasons": [{"code": SCRIPT, "hint": ATTRIBUTE}]}
     (out / "m0.json").write_text(json.dumps(sidecar))              # NaN as JSON's NaN, as Python reads it
     # A hostile file name, and a base colour that does not even load: listed as a failure.
@@ -203,7 +203,7 @@ def test_hostile_sidecar_and_run_report_are_escaped(ctx, tmp_path):
     for t, a in tags:
         if t in ("circle", "rect"):
             assert all(np.isfinite(float(a[k])) for k in ("x", "y", "width", "height", "cx", "cy", "r") if k in a)
-    assert "Failures (3)" in text and "could not convert string to float" in text
+    assert "Failures (3)" in text and "base_color must be a list of 3 numbers" in text
     assert '<span class="badge suspect">suspect</span>' in text      # an unknown verdict is not shown as ok
 
 
