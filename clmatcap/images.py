@@ -661,9 +661,26 @@ def read_matcap(
 
 
 def _temporary_name(path: Path) -> Path:
-    # Same folder (os.replace must not cross file systems), hidden, and the real
-    # suffix last so that OpenImageIO picks the writer from it.
-    return path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    """A new, empty file beside ``path``, created exclusively and without following a symlink.
+
+    Same folder (os.replace must not cross file systems), hidden, and the real
+    suffix last so that OpenImageIO picks the writer from it.  A name already
+    taken (a planted file or symlink included) is never written through: a
+    fresh random name is tried instead.
+    """
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(64):
+        tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+        try:
+            os.close(os.open(tmp, flags, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
+        except OSError as exc:  # a missing folder, no permission, a full disk: named for the target
+            named = OSError(f"{path}: cannot write: {exc.strerror}")
+            named.errno = exc.errno
+            raise named from None
+    raise FileExistsError(f"{path}: no free temporary name beside it")
 
 
 def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:

@@ -202,3 +202,26 @@ def test_read_sidecar_raises_input_error_naming_the_file(tmp_path):
         read_sidecar(bad)
     with pytest.raises(InputError, match=r"missing\.json: cannot read sidecar"):
         read_sidecar(tmp_path / "missing.json")
+
+
+def test_image_writes_never_follow_a_planted_temporary_symlink(tmp_path, monkeypatch):
+    # The temporary name is random; a planted file or symlink at a name it
+    # draws is skipped, never written through.
+    import itertools
+    import secrets
+
+    import numpy as np
+
+    from clmatcap.images import read_exr, write_exr
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    target = tmp_path / "map.exr"
+    names = itertools.chain(["deadbeef"], itertools.repeat("cafef00d"))
+    monkeypatch.setattr(secrets, "token_hex", lambda n=None: next(names))
+    (tmp_path / ".map.deadbeef.tmp.exr").symlink_to(victim)
+    write_exr(target, np.full((4, 8, 3), 0.5, np.float32))
+    assert victim.read_text() == "keep me"
+    pixels, _ = read_exr(target)
+    assert pixels.shape == (4, 8, 3)
+    assert not (tmp_path / ".map.cafef00d.tmp.exr").exists()
