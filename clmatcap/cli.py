@@ -112,45 +112,62 @@ def _given(click_ctx, name: str) -> bool:
     return click_ctx.get_parameter_source(name) in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
 
 
+def decomposition_options(command):
+    """The options that shape a decomposition, shared by ``convert`` and ``estimate``.
+
+    Both commands then accept the same settings, with the same help.
+    """
+    options = [
+        click.option("--opening", type=click.Choice(CHOICES["opening"]), default="robust", show_default=True,
+                     help="robust: the exact opening over trusted erosion sources (untrusted rim and dark specks "
+                          "left out); blocks: the paper's opening, exact branch and bound; reference: the paper's "
+                          "opening by its O(M²) definition."),
+        click.option("--rim-band", "rim_band", type=click.FloatRange(0, RIM_BAND_MAX), default=None,
+                     metavar="PX",
+                     help="Leave this many pixels of the rim out of the erosion, the estimate and the maps.  "
+                          "Default: the dark anti-aliased or outlined rim found on the image, if any."),
+        click.option("--working-space", "working_space", type=click.Choice(CHOICES["working_space"]),
+                     default="linear", show_default=True,
+                     help="Decompose linear light, or sRGB-encoded values as the paper's authors did (the renderer "
+                          "decodes the sum)."),
+        click.option("--denoise", type=click.Choice(CHOICES["denoise"]), default="auto", show_default=True,
+                     help="auto: smooth JPEG inputs by a 0.7 px Gaussian first (its block noise would spread over "
+                          "the maps); off: never."),
+        click.option("--input-colorspace", "colorspace", type=click.Choice(CHOICES["colorspace"]),
+                     default="auto", show_default=True,
+                     help="Encoding of integer images; auto = the file's tag, sRGB when untagged.  EXR/HDR "
+                          "are linear."),
+        click.option("--separate", is_flag=True,
+                     help="Run the opening even on EXRs that hold Blender's diffuse/specular layers."),
+        click.option("--disk", type=DISK, default=None,
+                     help="The sphere's disk in pixels, CX,CY,R (default: detected)."),
+        click.option("--roi-low", "rois_low", type=BOX, multiple=True,
+                     help="ROI for the low component's variance, X0,Y0,X1,Y1 (end exclusive); repeatable: ν is "
+                          "then read from the paper's variance signatures in it.  Default: the fit of the paper's "
+                          "filter model over the whole disk."),
+        click.option("--roi-high", "rois_high", type=BOX, multiple=True,
+                     help="ROI for the high component; repeatable."),
+        click.option("--signal", type=click.Choice(CHOICES["signal"]), default="auto", show_default=True,
+                     help="Signal whose variance signatures give ν in user ROIs: R, its θ-derivative R′, "
+                          "or per box the one that fits the feature."),
+        click.option("--signal-low", "signal_low", type=click.Choice(CHOICES["signal_low"]), default=None,
+                     help="--signal for the low component only."),
+        click.option("--signal-high", "signal_high", type=click.Choice(CHOICES["signal_high"]), default=None,
+                     help="--signal for the high component only.")
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
 @main.command()
 @click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
 @click.option("-o", "--output", "outdir", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Folder for NAME.low.exr, NAME.high.exr and NAME.json.  Input folders are mirrored "
                    "below it.  Required unless the manifest names one (then this overrides it).")
-@click.option("--opening", type=click.Choice(CHOICES["opening"]), default="robust", show_default=True,
-              help="robust: the exact opening over trusted erosion sources (untrusted rim and dark specks "
-                   "left out); blocks: the paper's opening, exact branch and bound; reference: the paper's "
-                   "opening by its O(M²) definition.")
-@click.option("--rim-band", "rim_band", type=click.FloatRange(0, RIM_BAND_MAX), default=None, metavar="PX",
-              help="Leave this many pixels of the rim out of the erosion, the estimate and the maps.  "
-                   "Default: the dark anti-aliased or outlined rim found on the image, if any.")
-@click.option("--working-space", "working_space", type=click.Choice(CHOICES["working_space"]), default="linear",
-              show_default=True,
-              help="Decompose linear light, or sRGB-encoded values as the paper's authors did (the renderer "
-                   "decodes the sum).")
-@click.option("--denoise", type=click.Choice(CHOICES["denoise"]), default="auto", show_default=True,
-              help="auto: smooth JPEG inputs by a 0.7 px Gaussian first (its block noise would spread over "
-                   "the maps); off: never.")
+@decomposition_options
 @click.option("--size", "paraboloid_size", type=click.IntRange(8, 8192), default=None,
               help="Paraboloid half size S (maps are 2S × S).  Default: the disk's diameter.")
-@click.option("--input-colorspace", "colorspace", type=click.Choice(["auto", "srgb", "linear"]),
-              default="auto", show_default=True,
-              help="Encoding of integer images; auto = the file's tag, sRGB when untagged.  EXR/HDR are linear.")
-@click.option("--separate", is_flag=True,
-              help="Run the opening even on EXRs that hold Blender's diffuse/specular layers.")
-@click.option("--disk", type=DISK, default=None, help="The sphere's disk in pixels, CX,CY,R (default: detected).")
-@click.option("--roi-low", "rois_low", type=BOX, multiple=True,
-              help="ROI for the low component's variance, X0,Y0,X1,Y1 (end exclusive); repeatable: ν is "
-                   "then read from the paper's variance signatures in it.  Default: the fit of the paper's "
-                   "filter model over the whole disk.")
-@click.option("--roi-high", "rois_high", type=BOX, multiple=True, help="ROI for the high component; repeatable.")
-@click.option("--signal", type=click.Choice(CHOICES["signal"]), default="auto", show_default=True,
-              help="Signal whose variance signatures give ν in user ROIs: R, its θ-derivative R′, or per box "
-                   "the one that fits the feature.")
-@click.option("--signal-low", "signal_low", type=click.Choice(CHOICES["signal_low"]), default=None,
-              help="--signal for the low component only.")
-@click.option("--signal-high", "signal_high", type=click.Choice(CHOICES["signal_high"]), default=None,
-              help="--signal for the high component only.")
 @click.option("--keep-layers", is_flag=True,
               help="Also write the MatCap-space components (NAME.low.matcap.exr, NAME.low.balanced.exr, ...).")
 @click.option("-m", "--manifest", type=click.Path(path_type=Path, dir_okay=False), default=None,
@@ -348,20 +365,7 @@ def bench(click_ctx, files, sizes, classes, repeats, opening, as_json):
 @click.option("--roi", "rois", type=BOX, multiple=True,
               help="Pixel box X0,Y0,X1,Y1 (end exclusive) around a sharp feature of --component low or high; "
                    "repeatable.  Default: the forward-model fit over the whole disk.")
-@click.option("--roi-low", "rois_low", type=BOX, multiple=True, help="ROI for the low component; repeatable.")
-@click.option("--roi-high", "rois_high", type=BOX, multiple=True, help="ROI for the high component; repeatable.")
-@click.option("--signal", type=click.Choice(CHOICES["signal"]), default="auto", show_default=True,
-              help="Signal of the ROI signatures, both components.")
-@click.option("--signal-low", "signal_low", type=click.Choice(CHOICES["signal_low"]), default=None)
-@click.option("--signal-high", "signal_high", type=click.Choice(CHOICES["signal_high"]), default=None)
-@click.option("--opening", type=click.Choice(CHOICES["opening"]), default="robust", show_default=True)
-@click.option("--rim-band", "rim_band", type=click.FloatRange(0, RIM_BAND_MAX), default=None, metavar="PX")
-@click.option("--working-space", "working_space", type=click.Choice(CHOICES["working_space"]), default="linear",
-              show_default=True)
-@click.option("--denoise", type=click.Choice(CHOICES["denoise"]), default="auto", show_default=True)
-@click.option("--input-colorspace", "colorspace", type=click.Choice(CHOICES["colorspace"]), default="auto")
-@click.option("--disk", type=DISK, default=None, help="The sphere's disk in pixels, CX,CY,R.")
-@click.option("--separate", is_flag=True, help="Separate layered EXRs by the opening too.")
+@decomposition_options
 @click.option("--plot", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="Draw the variance signatures of --component's ROIs (as the paper's Fig. 4) into this PNG.")
 @click.pass_context
@@ -373,7 +377,7 @@ def estimate(click_ctx, image, component, rois, rois_low, rois_high, signal, sig
     separation, trusted pixels, estimator and verdicts), so for the same
     options both give the same numbers.
     """
-    from .decompose import Settings, analyse
+    from .decompose import Settings, analyse, estimator_of
 
     rois = _check_boxes(rois, "--roi")
     if rois and component == "both":
@@ -407,7 +411,7 @@ def estimate(click_ctx, image, component, rois, rois_low, rois_high, signal, sig
 
     def one(name: str) -> dict:
         data = result.estimates[name].to_json()
-        data["estimator"] = "signatures" if result.estimates[name].signal in ("value", "derivative") else "fit"
+        data["estimator"] = estimator_of(result.estimates[name])
         data["quality"] = result.verdicts[name].to_json()
         return data
 
@@ -423,16 +427,11 @@ def estimate(click_ctx, image, component, rois, rois_low, rois_high, signal, sig
 
 
 def _estimate_full(cl_ctx, image, settings, rois):
-    """The paper's signatures on the unseparated image, with the trusted pixels and clamp mask of convert."""
-    from .decompose import denoise_lossy, trust_map, untrusted_pixels, working_values, _denoise_sigma
+    """The paper's signatures on the unseparated image, with the input and clamp mask that convert uses."""
+    from .decompose import prepared_input, trust_map, untrusted_pixels
     from .estimate import estimate_component
-    from .images import read_matcap
 
-    matcap = read_matcap(image, colorspace=settings.colorspace, disk=settings.disk, separate=settings.separate)
-    rgb, _ = working_values(matcap, settings.working_space)
-    sigma = _denoise_sigma(matcap, settings)
-    if sigma > 0.0:
-        rgb = denoise_lossy(rgb, matcap.disk, sigma)
+    matcap, rgb, _, _ = prepared_input(image, settings)
     trust = trust_map(rgb, matcap.disk, untrusted_pixels(rgb, matcap.disk, settings))
     est = estimate_component(cl_ctx, rgb, matcap.disk, rois=rois, signal=settings.signal, saturated=trust.saturated)
     return est, matcap.disk

@@ -39,7 +39,7 @@ from .inpaint import inpaint_blind_spot
 from .lobes import NU_HIGH_BOUNDS, NU_LOW_BOUNDS, LobeFit, fit_lobes, noise_sigma, outlier_mask
 from .paraboloid import unwarp_to_paraboloid
 from .options import CHOICES, RIM_BAND_MAX
-from .quality import _WEAK_SIGNATURES, BLACK_FRACTION, BLACK_LEVEL, FIT_UNEXPLAINED_MAX, WEAK_LOW, Verdict, combine
+from .quality import BLACK_FRACTION, BLACK_LEVEL, FIT_UNEXPLAINED_MAX, WEAK_LOW, WEAK_SIGNATURES, Verdict, combine
 from .separate import AA_RATIO, AA_RATIO_MAPS, METHODS, RIM_BAND_PX, rim_band_mask, separate, untrusted_rim
 from .sidecar import SCHEMA_ID, write_json_atomic
 
@@ -171,7 +171,7 @@ class Decomposition:
     def _component_json(c: Component, stem: str) -> dict:
         data = c.estimate.to_json()
         data.update({"file": f"{stem}.{c.name}.exr", "origin": c.origin,
-                     "estimator": "signatures" if c.estimate.signal in SIGNALS else "fit",
+                     "estimator": estimator_of(c.estimate),
                      "blind_spot_fraction": round(float(1.0 - c.known.mean()), 6),
                      "quality": c.quality.to_json()})
         fit = c.fit
@@ -253,23 +253,21 @@ def _base_color(image: np.ndarray, disk: Disk, trusted: np.ndarray) -> tuple[flo
 
 
 def _fit_component_lobes(lum: np.ndarray, disk: Disk, trust: Trust, images: dict, origin: str,
-                         nu_high_start: float) -> dict[str, tuple[float, LobeFit]]:
-    """ν of both components by the forward-model fit (:mod:`clmatcap.lobes`), {name: (ν, fit)}."""
+                         nu_high_start: float) -> dict[str, LobeFit]:
+    """The forward-model fit (:mod:`clmatcap.lobes`) that gives each component's ν, {name: fit}."""
     seeds = {name: luminance(img) for name, img in images.items()}
-    fits: dict[str, tuple[float, LobeFit]] = {}
     if origin == "opening":
         fit = fit_lobes(lum, disk, trusted=trust.trusted, seeds_high=seeds["high"], seeds_low=seeds["low"],
                         nu_high_start=nu_high_start, noise=trust.noise)
-        if fit is not None:
-            fits = {name: (fit.nu[name], fit) for name in ("low", "high")}
-        return fits
+        return {} if fit is None else {"low": fit, "high": fit}
     # The artist's layers are separate filters of the same lights: each is
     # fitted alone, with lights seeded from the specular layer's highlights.
+    fits = {}
     for name in ("low", "high"):
         fit = fit_lobes(seeds[name], disk, trusted=trust.trusted, seeds_high=seeds["high"],
                         seeds_low=seeds["low"], filters=(name,), nu_high_start=nu_high_start)
         if fit is not None:
-            fits[name] = (fit.nu[name], fit)
+            fits[name] = fit
     return fits
 
 
@@ -296,12 +294,17 @@ def estimate_filters(ctx: cl.Context, rgb: np.ndarray, images: dict[str, np.ndar
     verdicts = {name: Verdict() for name in ("low", "high")}
     estimates: dict[str, ComponentEstimate] = {}
 
-    # The paper's signatures on the high component with automatic boxes give
-    # the fit its starting ν_high (and so the density of its samples).
-    start = estimate_component(ctx, images["high"], disk, signal="auto", saturated=trust.saturated)
-    nu_high_start = float(np.clip(start.nu, 1e-3, 0.2))
     fits = None
     fitted: dict[str, LobeFit] = {}
+    start = None
+
+    def automatic_signatures() -> ComponentEstimate:
+        """The paper's signatures on the high component in automatic boxes, computed once when needed:
+        they give the fit its starting ν_high (and so the density of its samples)."""
+        nonlocal start
+        if start is None:
+            start = estimate_component(ctx, images["high"], disk, signal="auto", saturated=trust.saturated)
+        return start
 
     for name in ("low", "high"):
         image = images[name]
@@ -312,15 +315,17 @@ def estimate_filters(ctx: cl.Context, rgb: np.ndarray, images: dict[str, np.ndar
             est = estimate_component(ctx, image, disk, rois=[list(b) for b in rois[name]],
                                      signal=settings.signal_of(name), saturated=trust.saturated)
             for warning in est.warnings:
-                if warning in _WEAK_SIGNATURES:
-                    verdict.add("suspect", warning, _WEAK_SIGNATURES[warning])
+                if warning in WEAK_SIGNATURES:
+                    verdict.add("suspect", warning, WEAK_SIGNATURES[warning])
             if "no_valid_signature" in est.warnings:
                 est = None
         if est is None and color != (0.0, 0.0, 0.0):
             if fits is None:
+                nu_high_start = float(np.clip(automatic_signatures().nu, 1e-3, 0.2))
                 fits = _fit_component_lobes(lum, disk, trust, images, origin, nu_high_start)
             if name in fits:
-                nu, fit = fits[name]
+                fit = fits[name]
+                nu = fit.nu[name]
                 est = ComponentEstimate(color, nu, mu_of_nu(nu), 0.0, "model", [], True, [])
                 fitted[name] = fit
                 if fit.residual > FIT_UNEXPLAINED_MAX:
@@ -332,12 +337,12 @@ def estimate_filters(ctx: cl.Context, rgb: np.ndarray, images: dict[str, np.ndar
                     verdict.add("suspect", "nu_at_bound", f"ν = {nu:.3g} sits at the edge of its range")
             else:
                 # No fit: the paper's signatures with automatic boxes, as they are.
-                est = start if name == "high" else estimate_component(
+                est = automatic_signatures() if name == "high" else estimate_component(
                     ctx, image, disk, signal=settings.signal_of(name), saturated=trust.saturated)
                 verdict.add("suspect", "no_fit", "the forward-model fit failed: ν from automatic variance signatures")
                 for warning in est.warnings:
-                    if warning in _WEAK_SIGNATURES and warning != "no_valid_signature":
-                        verdict.add("suspect", warning, _WEAK_SIGNATURES[warning])
+                    if warning in WEAK_SIGNATURES and warning != "no_valid_signature":
+                        verdict.add("suspect", warning, WEAK_SIGNATURES[warning])
         if est is None:  # black component
             est = ComponentEstimate((0.0, 0.0, 0.0), NU_FALLBACK, mu_of_nu(NU_FALLBACK), 0.0, "model", [],
                                     not rois[name], ["zero_component"])
@@ -414,6 +419,27 @@ class Analysis:
     unseen: np.ndarray | None             # rim pixels the maps leave out
 
 
+def prepared_input(matcap: MatCap | str | Path, settings: Settings):
+    """The MatCap read, and its values (and layers) in the working space, lossy inputs smoothed.
+
+    Returns ``(matcap, rgb, layers, sigma)``: ``sigma`` is the smoothing's
+    std in pixels (0 when none), whose variance the estimate takes off again.
+    """
+    if not isinstance(matcap, MatCap):
+        matcap = read_matcap(matcap, colorspace=settings.colorspace, disk=settings.disk,
+                             separate=settings.separate)
+    rgb, layers = working_values(matcap, settings.working_space)
+    sigma = _denoise_sigma(matcap, settings) if layers is None else 0.0
+    if sigma > 0.0:
+        rgb = denoise_lossy(rgb, matcap.disk, sigma)
+    return matcap, rgb, layers, sigma
+
+
+def estimator_of(est: ComponentEstimate) -> str:
+    """How a ν was measured: ``signatures`` (user boxes, or the fallback) or ``fit``."""
+    return "signatures" if est.signal in SIGNALS else "fit"
+
+
 def analyse(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings(),
             timings: dict | None = None) -> Analysis:
     """Read, separate and estimate one MatCap: the one path ``convert`` and ``estimate`` share.
@@ -423,15 +449,9 @@ def analyse(ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings 
     """
     timings = {} if timings is None else timings
     t = time.perf_counter()
-    if not isinstance(matcap, MatCap):
-        matcap = read_matcap(matcap, colorspace=settings.colorspace, disk=settings.disk,
-                             separate=settings.separate)
+    matcap, rgb, layers, sigma = prepared_input(matcap, settings)
     timings["read"] = time.perf_counter() - t
     disk = matcap.disk
-    rgb, layers = working_values(matcap, settings.working_space)
-    sigma = _denoise_sigma(matcap, settings)
-    if sigma > 0.0 and layers is None:
-        rgb = denoise_lossy(rgb, disk, sigma)
     t = time.perf_counter()
     untrusted = untrusted_pixels(rgb, disk, settings)
     images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)

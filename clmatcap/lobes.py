@@ -61,7 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage, optimize
 
-from .conventions import Disk, disk_uv, mu_of_nu
+from .conventions import Disk, disk_mask, disk_uv, mu_of_nu
 
 log = logging.getLogger(__name__)
 
@@ -260,7 +260,7 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
     -------
     LobeFit, or None when there is nothing to fit (no trusted pixel or no light).
     """
-    mask = trusted & (disk_uv(disk)[0] ** 2 + disk_uv(disk)[1] ** 2 < 1.0)
+    mask = trusted & disk_mask(disk)
     if mask.sum() < 32:
         return None
     if noise is None:  # a caller that passes the noise level has left its outliers out already
@@ -450,12 +450,11 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
             best = more
     if best is None:
         return None
+    fraction = unexplained(best)
     best.x = params(best.x)
     k = (best.x.size - nfilt) // 2
     log.debug("lobe fit: cost %.3g after %d evaluations (%s)", best.cost, best.nfev, best.message)
-    coef, resid = solve(best.x)
-    var = float(np.var(data))
-    unexplained = float(np.mean(resid ** 2) / var) if var > 0 else 0.0
+    coef, _ = solve(best.x)
     nus = {f: float(best.x[i]) for i, f in enumerate(filters)}
     lights = _dirs(best.x[len(filters):])
     amps: dict = {}
@@ -467,6 +466,6 @@ def fit_lobes(lum: np.ndarray, disk: Disk, *, trusted: np.ndarray, seeds_high: n
         amps[f] = coef[pos:pos + k]
         pos += k
     log.debug("lobe fit: ν=%s, %d lights, %d samples (stride %d), unexplained %.2e",
-              nus, k, data.size, stride, unexplained)
-    return LobeFit(nu=nus, lights=lights, amplitudes=amps, residual=unexplained,
+              nus, k, data.size, stride, fraction)
+    return LobeFit(nu=nus, lights=lights, amplitudes=amps, residual=fraction,
                    samples=int(data.size), converged=bool(best.success))

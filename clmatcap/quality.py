@@ -19,10 +19,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-VERDICTS = ("ok", "suspect", "degenerate")
+from .sidecar import VERDICTS, worst_verdict
 
 #: Signature warnings (:mod:`clmatcap.estimate`) that make a ν suspect.
-_WEAK_SIGNATURES = {
+WEAK_SIGNATURES = {
     "widest_window": "no signature settled before the widest window: ν is a lower bound",
     "sub_pixel": "ν is below one pixel²: a hard edge or texture finer than the image",
     "auto_roi_fallback": "no sharp feature found: ν was measured at the brightest pixel",
@@ -54,7 +54,7 @@ class Verdict:
 
 def combine(components: dict[str, Verdict]) -> dict:
     """The file's verdict: the worst component's, with every reason prefixed by its component."""
-    worst = max((v.verdict for v in components.values()), key=VERDICTS.index, default="ok")
+    worst = worst_verdict(v.verdict for v in components.values())
     reasons = [{"code": f"{name}:{r['code']}", "hint": f"{name}: {r['hint']}"}
                for name, v in components.items() for r in v.reasons]
     return {"verdict": worst, "reasons": reasons}

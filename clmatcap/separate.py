@@ -421,7 +421,7 @@ def untrusted_rim(lum: np.ndarray, disk: Disk, *, band_px: float | None = None,
     about the back than the fill can.  ``ring=False`` leaves a dark ring in
     (the maps keep an outline: it is part of the art, and the identity
     render must show it).  A clean rim, whose shading runs on smoothly, is
-    kept whole, so the opening of a clean MatCap is the paper's.
+    kept whole.
     """
     if band_px is not None:
         return rim_band_mask(disk, band_px)
@@ -463,29 +463,27 @@ def _blend_ratios(lum: np.ndarray, disk: Disk):
     return jj, ii, depth[jj, ii], ratios
 
 
-def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> np.ndarray:
-    """The erosion's sources: dark specks filled by a closing, +inf on untrusted pixels and outside.
+def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> tuple[np.ndarray, int]:
+    """The erosion's sources, and how many pixels were specks.
 
-    ``values`` is (H, W, 3), ≥ 0.  The closing sees in-disk pixels only, so the
-    outside of the disk never leaks in.
+    Dark specks are filled by a closing, untrusted pixels and the outside are
+    +inf.  ``values`` is (H, W, 3), ≥ 0.  The closing sees in-disk pixels
+    only, so the outside of the disk never leaks in.
     """
     mask = disk_mask(disk)
     out = np.empty(values.shape, np.float32)
     size = (int(SPECK_PX), int(SPECK_PX))
+    specks = np.zeros(mask.shape, bool)
     for c in range(values.shape[2]):
         grown = ndimage.grey_dilation(np.where(mask, values[..., c], -np.inf), size=size, mode="constant",
                                       cval=-np.inf)
         closed = ndimage.grey_erosion(np.where(mask, grown, np.inf), size=size, mode="constant", cval=np.inf)
         speck = mask & (values[..., c] < (1.0 - SPECK_CONTRAST) * closed)
         out[..., c] = np.where(speck, closed, values[..., c])
-    out[~mask | untrusted] = np.inf
-    return out
-
-
-def count_specks(values: np.ndarray, sources: np.ndarray, disk: Disk) -> int:
-    """Trusted pixels whose source value the closing raised (a dead pixel, a thin dark line)."""
-    raised = np.isfinite(sources).all(axis=-1) & (sources > values).any(axis=-1)
-    return int(np.count_nonzero(raised & disk_mask(disk)))
+        specks |= speck
+    bad = ~mask | untrusted
+    out[bad] = np.inf
+    return out, int(np.count_nonzero(specks & ~bad))
 
 
 def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blocks",
@@ -529,8 +527,7 @@ def separate(ctx: cl.Context, rgb: np.ndarray, disk: Disk, *, method: str = "blo
     else:
         if untrusted is None:
             untrusted = untrusted_rim(luminance(clamped), disk)
-        source = trusted_sources(clamped, disk, untrusted)
-        specks = count_specks(clamped, source, disk)
+        source, specks = trusted_sources(clamped, disk, untrusted)
     source_c = np.ascontiguousarray(source[geo.rows, geo.cols].T)
     t1 = time.perf_counter()
     morph = _morphology(ctx)
