@@ -41,7 +41,7 @@ class Disk:
     height: int
 
     @classmethod
-    def inscribed(cls, width: int, height: int) -> "Disk":
+    def inscribed(cls, width: int, height: int) -> Disk:
         """The default: the largest disk centred in the image."""
         return cls(width / 2.0, height / 2.0, min(width, height) / 2.0, width, height)
 
@@ -133,7 +133,7 @@ def texel_directions(i: np.ndarray, j: np.ndarray, size: int) -> np.ndarray:
 
 def paraboloid_directions(size: int) -> np.ndarray:
     """Directions of every texel of the 2S × S dual paraboloid map, shape (S, 2S, 3)."""
-    j, i = np.mgrid[0:size, 0:2 * size]
+    j, i = np.mgrid[0:size, 0 : 2 * size]
     return texel_directions(i, j, size)
 
 
@@ -155,3 +155,63 @@ def direction_to_paraboloid(omega: np.ndarray, size: int) -> tuple[np.ndarray, n
 def luminance(rgb: np.ndarray) -> np.ndarray:
     """Rec. 709 luminance of linear RGB (last axis)."""
     return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722
+
+
+def pixel_uv(i, j, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
+    """Disk coordinates (u, v) of pixel centres (column i, row j): the one pixel → normal formula."""
+    return (np.asarray(i) + 0.5 - disk.cx) / disk.r, (disk.cy - np.asarray(j) - 0.5) / disk.r
+
+
+def bilinear(
+    image: np.ndarray, x, y, *, outside: str = "clamp", usable: np.ndarray | None = None
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Bilinear samples of an (H, W) or (H, W, C) image at continuous pixel coordinates.
+
+    Pixel (i, j) has its centre at (i + .5, j + .5), as everywhere in clmatcap.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        (H, W) or (H, W, C) values.
+    x, y : array_like
+        Continuous coordinates (column, row), broadcast together.
+    outside : {"clamp", "zero"}
+        Taps beyond the image repeat the edge ("clamp") or read 0 ("zero").
+    usable : numpy.ndarray, optional
+        (H, W) bool: taps on False pixels (and outside the image) get no
+        weight and the others are renormalised; the validity is returned too.
+
+    Returns
+    -------
+    numpy.ndarray or (numpy.ndarray, numpy.ndarray)
+        float64 samples of shape x.shape (+ (C,)); with ``usable``, also the
+        mask of samples that had a usable tap (0 where none had).
+    """
+    if outside not in ("clamp", "zero"):
+        raise ValueError(f"outside must be 'clamp' or 'zero', not {outside!r}")
+    image = np.asarray(image)
+    h, w = image.shape[:2]
+    fx = np.asarray(x, dtype=np.float64) - 0.5
+    fy = np.asarray(y, dtype=np.float64) - 0.5
+    fx, fy = np.broadcast_arrays(fx, fy)
+    x0, y0 = np.floor(fx), np.floor(fy)
+    ax, ay = fx - x0, fy - y0
+    i0, j0 = x0.astype(np.int64), y0.astype(np.int64)
+    extra = (None,) * (image.ndim - 2)
+    total = np.zeros(fx.shape + image.shape[2:])
+    weight = np.zeros(fx.shape)
+    for di, dj, wt in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay), (1, 1, ax * ay)):
+        i, j = i0 + di, j0 + dj
+        inside = (i >= 0) & (i < w) & (j >= 0) & (j < h)
+        ic, jc = np.clip(i, 0, w - 1), np.clip(j, 0, h - 1)
+        keep = np.ones(fx.shape, dtype=bool) if outside == "clamp" and usable is None else inside
+        if usable is not None:
+            keep = keep & usable[jc, ic]
+        tap = np.where(keep, wt, 0.0)
+        total += tap[(...,) + extra] * image[jc, ic]
+        weight += tap
+    if usable is None:
+        return total
+    valid = weight > 0.0
+    total /= np.where(valid, weight, 1.0)[(...,) + extra]
+    return total, valid

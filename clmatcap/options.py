@@ -1,7 +1,7 @@
 """The choices of every decomposition setting, in one place (no heavy imports).
 
-:class:`clmatcap.decompose.Settings` checks against these, TOML manifests
-(:mod:`clmatcap.manifest`) and the command line (:mod:`clmatcap.cli`) offer
+:class:`clmatcap.decompose.pipeline.Settings` checks against these, TOML manifests
+(:mod:`clmatcap.batch.manifest`) and the command line (:mod:`clmatcap.cli.main`) offer
 them, so the three cannot drift apart.
 """
 

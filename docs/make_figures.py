@@ -20,15 +20,19 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from clmatcap.decompose import decompose
-from clmatcap.device import device_name, get_context
-from clmatcap.images import write_image
+from clmatcap.decompose.pipeline import decompose
+from clmatcap.io.images import write_image
+from clmatcap.opencl.device import device_name, get_context
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared" / "matcaps"
 EXAMPLES = ["polyscope_jade.jpg", "liltoon_matcap_metal_realistic.png", "blender53_ceramic_dark.exr"]
-COLLAPSED = ["plasticity_toon.exr", "wf_lcap_rubber_gloss_12.png", "wf_lcap_shaded_skin_tan_v2_typeA.png",
-             "plasticity_ceramic_dark.png"]
+COLLAPSED = [
+    "plasticity_toon.exr",
+    "wf_lcap_rubber_gloss_12.png",
+    "wf_lcap_shaded_skin_tan_v2_typeA.png",
+    "plasticity_ceramic_dark.png",
+]
 HEIGHT = 160
 
 
@@ -52,50 +56,73 @@ def main() -> int:
     timings = {}
     for name in EXAMPLES:
         dec = decompose(ctx, SHARED / name)
-        parts = [fit(dec.matcap.rgb), gap(), fit(dec.low.image), gap(), fit(dec.high.image), gap(),
-                 fit(dec.low.pmap), gap(), fit(dec.high.pmap)]
+        parts = [
+            fit(dec.matcap.rgb),
+            gap(),
+            fit(dec.low.image),
+            gap(),
+            fit(dec.high.image),
+            gap(),
+            fit(dec.low.pmap),
+            gap(),
+            fit(dec.high.pmap),
+        ]
         row = np.concatenate(parts, axis=1)
         write_image(HERE / "images" / f"decomposition_{Path(name).stem}.png", row)
         timings[name] = {k: round(v, 3) for k, v in dec.timings_s.items()}
-        timings[name]["nu_mu"] = {c.name: [round(c.estimate.nu, 4), round(c.estimate.mu, 3)] for c in dec.components}
+        timings[name]["nu_mu"] = {
+            c.name: [round(c.estimate.nu, 4), round(c.estimate.mu, 3)] for c in dec.components
+        }
     # Fig. 4 style signatures of the built-in demo MatCap's high component, in a box on its key highlight
-    from clmatcap.decompose import Settings, matcap_from_array
-    from clmatcap.plot import plot_signatures
-    from clmatcap.synth import demo_matcap
+    from clmatcap.decompose.pipeline import Settings, matcap_from_array
+    from clmatcap.export.plot import plot_signatures
+    from clmatcap.validation.synth import demo_matcap
+
     image = demo_matcap(256)
     j, i = np.unravel_index(int(np.argmax(image.sum(axis=2))), image.shape[:2])
     box = (int(i) - 10, int(j) - 10, int(i) + 11, int(j) + 11)
-    demo = decompose(ctx, matcap_from_array(image, name="demo"), settings=Settings(rois_high=(box,), signal="value"))
+    demo = decompose(
+        ctx, matcap_from_array(image, name="demo"), settings=Settings(rois_high=(box,), signal="value")
+    )
     plot_signatures(demo.high.estimate, HERE / "images" / "signatures_demo_high.png", title="demo.exr (high)")
     timings["signature_box"] = list(box)
     before_after(ctx)
     damaged_rotation(ctx)
-    (HERE / "images" / "timings.json").write_text(json.dumps({"device": device_name(ctx), "files": timings}, indent=2))
+    (HERE / "images" / "timings.json").write_text(
+        json.dumps({"device": device_name(ctx), "files": timings}, indent=2)
+    )
     print(json.dumps(timings, indent=2))
     return 0
 
 
 def before_after(ctx) -> None:
     """Input | low (paper's opening) | low (robust) | high (robust), one row per collapsed file."""
-    from clmatcap.decompose import Settings
+    from clmatcap.decompose.pipeline import Settings
 
     rows = []
     for name in COLLAPSED:
         paper = decompose(ctx, SHARED / name, settings=Settings(opening="blocks"))
         robust = decompose(ctx, SHARED / name)
-        parts = [fit(robust.matcap.rgb), gap(), fit(paper.low.image), gap(), fit(robust.low.image), gap(),
-                 fit(robust.high.image)]
+        parts = [
+            fit(robust.matcap.rgb),
+            gap(),
+            fit(paper.low.image),
+            gap(),
+            fit(robust.low.image),
+            gap(),
+            fit(robust.high.image),
+        ]
         rows += [np.concatenate(parts, axis=1), np.ones((6, sum(p.shape[1] for p in parts), 3), np.float32)]
     write_image(HERE / "images" / "real_art_before_after.png", np.concatenate(rows[:-1], axis=0))
 
 
 def damaged_rotation(ctx) -> None:
     """A MatCap with a dark 3-px rim, its light rotated 90° about y: truth | paper's opening | robust."""
-    from clmatcap.appearance import Appearance, rotation_matrix
     from clmatcap.conventions import Disk, disk_uv
-    from clmatcap.decompose import Settings, matcap_from_array
-    from clmatcap.groundtruth import SCENES, render_scene
-    from clmatcap.render import render_sphere
+    from clmatcap.decompose.pipeline import Settings, matcap_from_array
+    from clmatcap.edit.appearance import Appearance, rotation_matrix
+    from clmatcap.edit.render import render_sphere
+    from clmatcap.validation.groundtruth import SCENES, render_scene
 
     size = 256
     scene = SCENES[0]

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from clmatcap.appearance import Appearance
-from clmatcap.decompose import decompose
-from clmatcap.device import get_context
-from clmatcap.images import write_image
-from clmatcap.mesh import demo_mesh, rasterize_normals
-from clmatcap.render import render_normals, render_sphere
+from clmatcap.decompose.pipeline import decompose
+from clmatcap.edit.appearance import Appearance
+from clmatcap.edit.render import render_normals, render_sphere
+from clmatcap.io.images import write_image
+from clmatcap.io.mesh import demo_mesh, rasterize_normals
+from clmatcap.opencl.device import get_context
 
 HERE = Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared" / "matcaps"
@@ -30,11 +30,27 @@ EDITS = [
     ("initial", []),
     ("rotated y=60", [{"op": "rotate", "axis": "y", "degrees": 60}]),
     ("rougher", [{"op": "roughness", "component": "high", "variance": 0.03}]),
-    ("recoloured", [{"op": "color", "component": "low", "hue": 150, "saturation": 1.4},
-                    {"op": "color", "component": "high", "value": 1.2}]),
+    (
+        "recoloured",
+        [
+            {"op": "color", "component": "low", "hue": 150, "saturation": 1.4},
+            {"op": "color", "component": "high", "value": 1.2},
+        ],
+    ),
     ("silhouette", [{"op": "silhouette", "component": "low", "theta0": 55, "m1": 2.0, "alpha1": 0.8}]),
-    ("painted", [{"op": "paint", "component": "high", "at": [60, 140], "size": SIZE,
-                  "color": [3.0, 3.0, 3.0], "variance": 0.002}]),
+    (
+        "painted",
+        [
+            {
+                "op": "paint",
+                "component": "high",
+                "at": [60, 140],
+                "size": SIZE,
+                "color": [3.0, 3.0, 3.0],
+                "variance": 0.002,
+            }
+        ],
+    ),
 ]
 
 

@@ -19,8 +19,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from clmatcap.bench import run_bench  # noqa: E402
-from clmatcap.device import get_context  # noqa: E402
+from clmatcap.opencl.device import get_context  # noqa: E402
+from clmatcap.validation.bench import run_bench  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 SIZES = (128, 256, 512, 1024, 2048)
@@ -41,8 +41,13 @@ def main() -> None:
         cases = [c for c in result["cases"] if c["class"] == cls]
         pixels = [c["width"] * c["height"] for c in cases]
         for stage in STAGES:
-            ax.loglog(pixels, [max(c["median_s"][stage], 1e-4) for c in cases], "o-",
-                      lw=2.5 if stage == "total" else 1.2, label=stage)
+            ax.loglog(
+                pixels,
+                [max(c["median_s"][stage], 1e-4) for c in cases],
+                "o-",
+                lw=2.5 if stage == "total" else 1.2,
+                label=stage,
+            )
         ref = cases[-1]["median_s"]["total"]
         ax.loglog(pixels, [ref * p / pixels[-1] for p in pixels], "k:", label="∝ pixels")
         ax.set_xticks(pixels, [f"{c['width']}²" for c in cases])

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from clmatcap.device import get_context
+from clmatcap.opencl.device import get_context
 
 SHARED_MATCAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "matcaps"
 
@@ -21,5 +21,7 @@ def ctx():
 def real_matcaps() -> Path:
     """The folder of real MatCaps beside the repo; tests using it skip when absent."""
     if not (SHARED_MATCAPS / "index.json").is_file():
-        pytest.skip(f"real sample MatCaps not found at {SHARED_MATCAPS} (only present beside the team's checkout)")
+        pytest.skip(
+            f"real sample MatCaps not found at {SHARED_MATCAPS} (only present beside the team's checkout)"
+        )
     return SHARED_MATCAPS

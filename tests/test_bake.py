@@ -8,12 +8,12 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from clmatcap.appearance import Appearance, Layer
-from clmatcap.bake import BLENDER_CHANNELS, bake, bake_turntable, frame_path, gif_supported
-from clmatcap.cli import main
+from clmatcap.cli.main import main
 from clmatcap.conventions import Disk, disk_mask, paraboloid_directions
-from clmatcap.images import srgb_encode
-from clmatcap.render import render_sphere
+from clmatcap.edit.appearance import Appearance, Layer
+from clmatcap.edit.render import render_sphere
+from clmatcap.export.bake import BLENDER_CHANNELS, bake, bake_turntable, frame_path, gif_supported
+from clmatcap.io.images import srgb_encode
 
 SIZE = 64
 
@@ -146,17 +146,23 @@ def test_bake_cli(ctx, sidecar, tmp_path):
     edits.write_text(json.dumps([{"op": "color", "hue": 120, "component": "low"}]))
     runner = CliRunner()
     out = tmp_path / "cli.exr"
-    result = runner.invoke(main, ["bake", str(sidecar), "-o", str(out), "--size", "48", "--rotate", "y=60",
-                                  "--edit", str(edits)])
+    result = runner.invoke(
+        main, ["bake", str(sidecar), "-o", str(out), "--size", "48", "--rotate", "y=60", "--edit", str(edits)]
+    )
     assert result.exit_code == 0, result.output
     pixels, names, *_ = read_all(out)
     app = Appearance.load(sidecar)
-    ref = render_sphere(ctx, app, 48, edits=[{"op": "color", "hue": 120, "component": "low"},
-                                             {"op": "rotate", "axis": "y", "degrees": 60}])
+    ref = render_sphere(
+        ctx,
+        app,
+        48,
+        edits=[{"op": "color", "hue": 120, "component": "low"}, {"op": "rotate", "axis": "y", "degrees": 60}],
+    )
     mask = disk_mask(Disk.inscribed(48, 48))
     assert np.abs(pixels[mask, 0:3] + pixels[mask, 4:7] - ref[mask, :3]).max() < 2e-3
-    result = runner.invoke(main, ["bake", str(sidecar), "-o", str(tmp_path / "t.png"), "--size", "32",
-                                  "--turntable", "3"])
+    result = runner.invoke(
+        main, ["bake", str(sidecar), "-o", str(tmp_path / "t.png"), "--size", "32", "--turntable", "3"]
+    )
     assert result.exit_code == 0, result.output
     assert all(frame_path(tmp_path / "t.png", k).is_file() for k in range(3))
     result = runner.invoke(main, ["bake", str(sidecar), "-o", str(tmp_path / "x.bmp")])

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from clmatcap import bench
-from clmatcap.bench import CLASSES, bench_table, generate, run_bench, write_case
-from clmatcap.cli import main
+from clmatcap.cli.main import main
 from clmatcap.conventions import Disk, disk_mask
-from clmatcap.images import read_matcap, srgb_encode
+from clmatcap.io.images import read_matcap, srgb_encode
+from clmatcap.validation import bench
+from clmatcap.validation.bench import CLASSES, bench_table, generate, run_bench, write_case
 
 
 @pytest.mark.parametrize("name", CLASSES)
@@ -23,7 +23,7 @@ def test_generated_classes_are_matcaps_of_their_kind(name):
     assert rgb.shape == (size, size, 3) and rgb.dtype == np.float32
     assert np.all(rgb[~mask] == 0) and np.all(rgb >= 0) and np.isfinite(rgb).all()
     inside = rgb[mask]
-    assert np.array_equal(generate(name, size), rgb)          # deterministic
+    assert np.array_equal(generate(name, size), rgb)  # deterministic
     if name == "constant":
         assert np.all(inside == inside[0])
     elif name == "sharp-noisy-8-bit":
@@ -39,7 +39,7 @@ def test_generated_classes_are_matcaps_of_their_kind(name):
     else:
         assert inside.std() > 0.01
         steps = np.abs(np.diff(rgb, axis=1))[mask[:, 1:] & mask[:, :-1]]
-        assert steps.max() < 0.1                                  # smooth: no jumps between neighbours
+        assert steps.max() < 0.1  # smooth: no jumps between neighbours
 
 
 def test_bad_class_or_size():
@@ -54,17 +54,23 @@ def test_written_cases_read_back_as_generated(tmp_path):
     exr = write_case("smooth", 48, tmp_path)
     assert png.suffix == ".png" and exr.suffix == ".exr"
     back = read_matcap(png).rgb
-    assert np.abs(back - generate("sharp-noisy-8-bit", 48)).max() < 1e-6   # exact 8-bit levels
+    assert np.abs(back - generate("sharp-noisy-8-bit", 48)).max() < 1e-6  # exact 8-bit levels
     back = read_matcap(exr).rgb
-    assert np.abs(back - generate("smooth", 48)).max() < 2e-3             # half float
+    assert np.abs(back - generate("smooth", 48)).max() < 2e-3  # half float
 
 
 def test_run_bench_medians_and_paper_ratios(ctx, monkeypatch):
-    monkeypatch.setattr(bench, "PAPER_SECONDS", {48: 2.0})   # pretend the paper timed 48 px, to check the ratio
+    monkeypatch.setattr(
+        bench, "PAPER_SECONDS", {48: 2.0}
+    )  # pretend the paper timed 48 px, to check the ratio
     result = run_bench(ctx, sizes=[48, 40], classes=["smooth", "constant"], repeats=2, warmup=1)
     assert result["device"] and result["repeats"] == 2 and result["warmup"] == 1
-    assert [(c["class"], c["width"]) for c in result["cases"]] == [("smooth", 48), ("constant", 48),
-                                                                   ("smooth", 40), ("constant", 40)]
+    assert [(c["class"], c["width"]) for c in result["cases"]] == [
+        ("smooth", 48),
+        ("constant", 48),
+        ("smooth", 40),
+        ("constant", 40),
+    ]
     for case in result["cases"]:
         assert len(case["runs_s"]) == 2
         assert case["median_s"]["total"] == pytest.approx(float(np.median(case["runs_s"])), abs=1e-3)
@@ -81,8 +87,9 @@ def test_run_bench_medians_and_paper_ratios(ctx, monkeypatch):
 def test_bench_command(tmp_path):
     path = write_case("pure-diffuse", 40, tmp_path)
     runner = CliRunner()
-    result = runner.invoke(main, ["bench", "--sizes", "40", "--classes", "constant,pure-diffuse", "--repeats", "1",
-                                  "--json"])
+    result = runner.invoke(
+        main, ["bench", "--sizes", "40", "--classes", "constant,pure-diffuse", "--repeats", "1", "--json"]
+    )
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert [c["class"] for c in data["cases"]] == ["constant", "pure-diffuse"]

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from clmatcap.cli import main
-from clmatcap.images import write_image
-from clmatcap.synth import Primitive, demo_matcap, primitive_matcap
+from clmatcap.cli.main import main
+from clmatcap.io.images import write_image
+from clmatcap.validation.synth import Primitive, demo_matcap, primitive_matcap
 
 
 def run(*args):
@@ -39,12 +39,23 @@ def test_estimate_prints_the_parameters_as_json(tmp_path):
     prim = Primitive("blob", 0.5, 0.3, 0.01)
     image, disk, _ = primitive_matcap(128, prim)
     path = tmp_path / "blob.exr"
-    from clmatcap.images import write_exr
+    from clmatcap.io.images import write_exr
+
     write_exr(path, image, pixel_type="float")
     x0, y0, x1, y1 = prim.roi(disk)
     plot = tmp_path / "sig.png"
-    code, out, _ = run("estimate", str(path), "--component", "full", "--roi", f"{x0},{y0},{x1},{y1}",
-                       "--signal", "value", "--plot", str(plot))
+    code, out, _ = run(
+        "estimate",
+        str(path),
+        "--component",
+        "full",
+        "--roi",
+        f"{x0},{y0},{x1},{y1}",
+        "--signal",
+        "value",
+        "--plot",
+        str(plot),
+    )
     assert code == 0
     data = json.loads(out)
     assert {"nu", "mu", "base_color", "epsilon", "signal", "rois"} <= set(data)
@@ -63,11 +74,14 @@ def test_estimate_on_a_separated_component(tmp_path):
     assert 0.0 < data["nu"] < 0.05
 
 
-@pytest.mark.parametrize("content, reason", [
-    (b"", "empty"),
-    (b"this is not an image", "not"),
-    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00", "png"),
-])
+@pytest.mark.parametrize(
+    "content, reason",
+    [
+        (b"", "empty"),
+        (b"this is not an image", "not"),
+        (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00", "png"),
+    ],
+)
 def test_bad_inputs_give_one_line_naming_the_file(tmp_path, content, reason):
     path = tmp_path / "broken.png"
     path.write_bytes(content)
@@ -93,8 +107,9 @@ def test_no_opencl_platform_is_one_clear_line(tmp_path):
     path = tmp_path / "demo.png"
     write_image(path, demo_matcap(32))
     for args in (["devices"], ["estimate", str(path)], ["convert", str(path), "-o", str(tmp_path / "out")]):
-        proc = subprocess.run([sys.executable, "-m", "clmatcap", *args], env=env, capture_output=True,
-                              text=True, timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "clmatcap", *args], env=env, capture_output=True, text=True, timeout=120
+        )
         assert proc.returncode == 1, (args, proc.stderr)
         lines = [line for line in proc.stderr.splitlines() if line.strip() and not line.startswith("INFO")]
         assert len(lines) == 1 and "pip install 'clmatcap[pocl]'" in lines[0], proc.stderr
@@ -115,6 +130,7 @@ def test_samples_writes_the_builtin_set(tmp_path):
     assert code == 0
     paths = out.split()
     assert len(paths) >= 3 and all(p.endswith(".exr") for p in paths)
-    from clmatcap.images import read_exr
+    from clmatcap.io.images import read_exr
+
     pixels, _ = read_exr(paths[0])
     assert pixels.shape[2] == 3 and np.isfinite(pixels).all() and pixels.max() > 0.1

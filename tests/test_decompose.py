@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from clmatcap.conventions import Disk, disk_mask
-from clmatcap.decompose import Settings, decompose, matcap_from_array, write_outputs
-from clmatcap.images import read_exr, write_exr
-from clmatcap.paraboloid import unwarp_reference
-from clmatcap.sidecar import SCHEMA_ID, read_sidecar, schema
-from clmatcap.synth import demo_components
+from clmatcap.decompose.paraboloid import unwarp_reference
+from clmatcap.decompose.pipeline import Settings, decompose, matcap_from_array, write_outputs
+from clmatcap.format.sidecar import SCHEMA_ID, read_sidecar, schema
+from clmatcap.io.images import read_exr, write_exr
+from clmatcap.validation.synth import demo_components
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +60,9 @@ def test_low_component_parameters_match_the_forward_model(demo, demo_decompositi
 def test_maps_are_the_unwarped_white_balanced_components(ctx, demo, demo_decomposition):
     dec = demo_decomposition
     for comp in dec.components:
-        ref, known = unwarp_reference(comp.balanced, demo["disk"], mu=comp.estimate.mu, size=dec.size,
-                                      untrusted=dec.untrusted)
+        ref, known = unwarp_reference(
+            comp.balanced, demo["disk"], mu=comp.estimate.mu, size=dec.size, untrusted=dec.untrusted
+        )
         assert comp.pmap.shape == (dec.size, 2 * dec.size, 3)
         np.testing.assert_array_equal(comp.known, known)
         # where the MatCap sees, the map is its unwarp; elsewhere it is filled
@@ -77,7 +78,15 @@ def test_files_headers_and_sidecar(tmp_path, demo_decomposition):
     assert on_disk["schema"] == SCHEMA_ID
     size = on_disk["paraboloid"]["size"]
     assert size == 128 and on_disk["paraboloid"]["width"] == 256
-    assert set(on_disk["timings_s"]) >= {"read", "separate", "estimate", "unwarp", "inpaint", "write", "total"}
+    assert set(on_disk["timings_s"]) >= {
+        "read",
+        "separate",
+        "estimate",
+        "unwarp",
+        "inpaint",
+        "write",
+        "total",
+    }
     for name in ("low", "high"):
         comp = on_disk["components"][name]
         pixels, attrs = read_exr(tmp_path / comp["file"])
@@ -99,7 +108,9 @@ def test_files_headers_and_sidecar(tmp_path, demo_decomposition):
 def test_layered_exr_uses_the_artists_split(ctx, tmp_path, demo):
     path = tmp_path / "layered.exr"
     channels = ("diffuse.R", "diffuse.G", "diffuse.B", "specular.R", "specular.G", "specular.B")
-    write_exr(path, np.concatenate([demo["low"], demo["high"]], axis=2), channels=channels, pixel_type="float")
+    write_exr(
+        path, np.concatenate([demo["low"], demo["high"]], axis=2), channels=channels, pixel_type="float"
+    )
     dec = decompose(ctx, path)
     assert dec.low.origin == dec.high.origin == "layer"
     np.testing.assert_allclose(dec.low.image, demo["low"], atol=1e-7)
@@ -132,8 +143,9 @@ def test_settings_are_validated():
 
 def test_given_size_and_roi(ctx, demo):
     box = (80, 40, 86, 46)
-    dec = decompose(ctx, matcap_from_array(demo["image"]),
-                    settings=Settings(paraboloid_size=64, rois_high=(box,)))
+    dec = decompose(
+        ctx, matcap_from_array(demo["image"]), settings=Settings(paraboloid_size=64, rois_high=(box,))
+    )
     assert dec.size == 64 and dec.high.pmap.shape == (64, 128, 3)
     assert dec.high.estimate.rois == [list(box)] and not dec.high.estimate.auto_roi
     assert dec.low.estimate.auto_roi

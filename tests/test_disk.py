@@ -1,4 +1,4 @@
-"""Sphere disk detection (clmatcap.disk): synthetic spheres with known disks, and the real sample set."""
+"""Sphere disk detection (clmatcap.io.disk): synthetic spheres with known disks, and the real sample set."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from clmatcap.conventions import Disk
-from clmatcap.disk import detect_disk, fit_circle
-from clmatcap.images import read_matcap
+from clmatcap.io.disk import detect_disk, fit_circle
+from clmatcap.io.images import read_matcap
 
 
 def coverage(w: int, h: int, cx: float, cy: float, r: float, ss: int = 4) -> np.ndarray:

@@ -10,12 +10,12 @@ import jsonschema
 import numpy as np
 import pytest
 
-from clmatcap.appearance import Appearance, Layer, rotation_matrix
 from clmatcap.conventions import Disk, mu_of_nu, normal_to_pixel, paraboloid_directions, unwarp
-from clmatcap.edits import apply_edits, load_edits, map_lobe, parse_rotate
-from clmatcap.images import write_image
-from clmatcap.render import hermite, render_sphere, sphere_normals
-from clmatcap.sidecar import schema
+from clmatcap.edit.appearance import Appearance, Layer, rotation_matrix
+from clmatcap.edit.edits import apply_edits, load_edits, map_lobe, parse_rotate
+from clmatcap.edit.render import hermite, render_sphere, sphere_normals
+from clmatcap.format.sidecar import schema
+from clmatcap.io.images import write_image
 
 N = 128
 LIGHT = np.array([-0.7, 0.2, 0.68]) / np.linalg.norm([-0.7, 0.2, 0.68])
@@ -24,7 +24,7 @@ LIGHT = np.array([-0.7, 0.2, 0.68]) / np.linalg.norm([-0.7, 0.2, 0.68])
 def lobe_map(size: int, direction, variance: float) -> np.ndarray:
     d = paraboloid_directions(size)
     ang = np.arccos(np.clip(d @ np.asarray(direction), -1, 1))
-    return np.repeat(np.exp(-ang ** 2 / (2 * variance))[..., None], 3, axis=2).astype(np.float32)
+    return np.repeat(np.exp(-(ang**2) / (2 * variance))[..., None], 3, axis=2).astype(np.float32)
 
 
 def scene(*, high_mu: float = 0.8, high_nu: float = 0.02, low_color=(0.6, 0.2, 0.1)) -> Appearance:
@@ -68,8 +68,10 @@ def test_rotate_moves_the_highlight_to_the_rotated_light(ctx):
 
 def test_rotations_compose_in_order_and_per_component(ctx):
     app = scene()
-    edits = [{"op": "rotate", "axis": "x", "degrees": 30}, {"op": "rotate", "axis": [0, 0, 2], "degrees": 50,
-                                                              "component": "high"}]
+    edits = [
+        {"op": "rotate", "axis": "x", "degrees": 30},
+        {"op": "rotate", "axis": [0, 0, 2], "degrees": 50, "component": "high"},
+    ]
     out = apply_edits(ctx, app, edits)
     assert np.allclose(out.high.rotation, rotation_matrix("z", 50) @ rotation_matrix("x", 30))
     assert np.allclose(out.low.rotation, rotation_matrix("x", 30))
@@ -140,8 +142,10 @@ def test_mix_takes_the_low_layer_of_one_and_the_high_of_another(ctx, tmp_path):
     mixed = apply_edits(ctx, loaded_a, load_edits(edits), base_dir=tmp_path)
     out = render_sphere(ctx, mixed, N)
     loaded_b = Appearance.load(tmp_path / "b.json")
-    expected = render_sphere(ctx, only(loaded_a, "low"), N)[..., :3] + \
-        render_sphere(ctx, only(loaded_b, "high"), N)[..., :3]
+    expected = (
+        render_sphere(ctx, only(loaded_a, "low"), N)[..., :3]
+        + render_sphere(ctx, only(loaded_b, "high"), N)[..., :3]
+    )
     assert np.abs(out[..., :3] - expected).max() < 1e-5
     assert mixed.high.mu == pytest.approx(0.9)
     assert mixed.low.base_color == pytest.approx((0.6, 0.2, 0.1), abs=1e-6)
@@ -153,13 +157,14 @@ def test_texture_multiplies_screen_space(ctx, tmp_path):
     occlusion[:, :16] = 0.5
     write_image(tmp_path / "ao.png", occlusion, colorspace="linear")
     a = render_sphere(ctx, app, N)
-    b = render_sphere(ctx, app, N, edits=[{"op": "texture", "component": "both",
-                                           "image": str(tmp_path / "ao.png")}])
+    b = render_sphere(
+        ctx, app, N, edits=[{"op": "texture", "component": "both", "image": str(tmp_path / "ao.png")}]
+    )
     _, mask = sphere_normals(N)
     left = mask.copy()
-    left[:, N // 2 - 4:] = False
+    left[:, N // 2 - 4 :] = False
     right = mask.copy()
-    right[:, :N // 2 + 4] = False
+    right[:, : N // 2 + 4] = False
     q = np.rint(0.5 * 255) / 255  # 8-bit value as stored
     assert np.abs(b[left, :3] - q * a[left, :3]).max() < 1e-5
     assert np.abs(b[right, :3] - a[right, :3]).max() < 1e-5
@@ -186,8 +191,14 @@ def test_roughness_blurs_the_map_on_the_sphere_and_lowers_mu(ctx):
 def test_paint_puts_a_stroke_under_the_pixel(ctx):
     app = scene()
     app.high.pmap[:] = 0
-    edit = {"op": "paint", "component": "high", "at": [90, 40], "size": N, "color": [1, 1, 1],
-            "variance": 0.002}
+    edit = {
+        "op": "paint",
+        "component": "high",
+        "at": [90, 40],
+        "size": N,
+        "color": [1, 1, 1],
+        "variance": 0.002,
+    }
     out = render_sphere(ctx, only(app, "high"), N, edits=[edit])
     assert np.linalg.norm(peak(out) - np.array([90.5, 40.5])) < 1.5
     assert out[40, 90, :3].min() > 0.2
@@ -201,17 +212,31 @@ def test_light_is_placed_at_its_direction(ctx, tmp_path):
     rgba = np.ones((8, 8, 4))
     write_image(tmp_path / "light.png", rgba)
     d = [0.4, -0.3, 0.8]
-    out = render_sphere(ctx, only(app, "high"), N, edits=[{
-        "op": "light", "component": "high", "image": str(tmp_path / "light.png"), "direction": d,
-        "angular_size": 0.3}])
+    out = render_sphere(
+        ctx,
+        only(app, "high"),
+        N,
+        edits=[
+            {
+                "op": "light",
+                "component": "high",
+                "image": str(tmp_path / "light.png"),
+                "direction": d,
+                "angular_size": 0.3,
+            }
+        ],
+    )
     assert np.linalg.norm(peak(out) - pixel_of(np.array(d) / np.linalg.norm(d), app.high.mu)) < 3
     assert out[..., :3].max() > 0.05  # a 0.3 rad light blurred by a lobe of σ = 0.25 rad, times α0 = 0.5
 
 
 def test_saved_edits_render_the_same(ctx, tmp_path):
     app = scene(high_nu=0.08)
-    edits = [{"op": "rotate", "axis": "y", "degrees": 35}, {"op": "intensity", "component": "low", "scale": 0.5},
-             {"op": "silhouette", "component": "high", "theta0": 60, "m1": 0, "alpha1": 0.3}]
+    edits = [
+        {"op": "rotate", "axis": "y", "degrees": 35},
+        {"op": "intensity", "component": "low", "scale": 0.5},
+        {"op": "silhouette", "component": "high", "theta0": 60, "m1": 0, "alpha1": 0.3},
+    ]
     edited = apply_edits(ctx, app, edits)
     data = edited.save(tmp_path, "ed")
     jsonschema.validate(data, schema())
@@ -222,17 +247,20 @@ def test_saved_edits_render_the_same(ctx, tmp_path):
     assert np.abs(a - b).max() < 0.01  # half floats and one bilinear resampling
 
 
-@pytest.mark.parametrize("edit, message", [
-    ({"op": "spin"}, "edit 1: 'op' must be one of"),
-    ({"op": "rotate", "axis": "y"}, "edit 1 \\(rotate\\): field 'degrees': required"),
-    ({"op": "color", "component": "middle"}, "field 'component'"),
-    ({"op": "mix", "source": "x.json"}, "field 'component': mix replaces one layer"),
-    ({"op": "mix", "component": "low", "source": "missing.json"}, "field 'source'.*not found"),
-    ({"op": "intensity", "scale": -1}, "field 'scale'"),
-    ({"op": "silhouette", "theta0": 95, "alpha1": 1}, "field 'theta0'"),
-    ({"op": "paint", "color": [1, 1, 1]}, "field 'direction'"),
-    ("rotate", "must be an object"),
-])
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        ({"op": "spin"}, "edit 1: 'op' must be one of"),
+        ({"op": "rotate", "axis": "y"}, "edit 1 \\(rotate\\): field 'degrees': required"),
+        ({"op": "color", "component": "middle"}, "field 'component'"),
+        ({"op": "mix", "source": "x.json"}, "field 'component': mix replaces one layer"),
+        ({"op": "mix", "component": "low", "source": "missing.json"}, "field 'source'.*not found"),
+        ({"op": "intensity", "scale": -1}, "field 'scale'"),
+        ({"op": "silhouette", "theta0": 95, "alpha1": 1}, "field 'theta0'"),
+        ({"op": "paint", "color": [1, 1, 1]}, "field 'direction'"),
+        ("rotate", "must be an object"),
+    ],
+)
 def test_bad_edits_name_index_and_field(ctx, edit, message):
     with pytest.raises(ValueError, match=message):
         apply_edits(ctx, scene(), [{"op": "intensity", "scale": 1.0}, edit])

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clmatcap.appearance import Appearance, Layer, rotation_matrix
-from clmatcap.cli import main
+from clmatcap.cli.main import main
 from clmatcap.conventions import paraboloid_directions
-from clmatcap.envmap import CONVENTION, direction_to_latlong, envmap, latlong, latlong_directions
-from clmatcap.images import read_exr
+from clmatcap.edit.appearance import Appearance, Layer, rotation_matrix
+from clmatcap.export.envmap import CONVENTION, direction_to_latlong, envmap, latlong, latlong_directions
+from clmatcap.io.images import read_exr
 
 W = 128
 
@@ -23,8 +23,10 @@ def spot_map(size: int, centre, width: float = 0.004) -> np.ndarray:
 
 
 def spot_appearance(low_at, high_at, size: int = 48) -> Appearance:
-    return Appearance(low=Layer("low", spot_map(size, low_at), (0.5, 0.25, 0.125), 0.3, 0.8),
-                      high=Layer("high", spot_map(size, high_at), (2.0, 2.0, 2.0), 0.01, 0.99))
+    return Appearance(
+        low=Layer("low", spot_map(size, low_at), (0.5, 0.25, 0.125), 0.3, 0.8),
+        high=Layer("high", spot_map(size, high_at), (2.0, 2.0, 2.0), 0.01, 0.99),
+    )
 
 
 def brightest(image: np.ndarray) -> tuple[int, int]:
@@ -33,12 +35,15 @@ def brightest(image: np.ndarray) -> tuple[int, int]:
     return int(i), int(j)
 
 
-@pytest.mark.parametrize("direction, pixel", [
-    ((0, 0, 1), (3 * W // 4, W // 4)),    # +z, the MatCap's centre: u = 3/4 on the equator
-    ((1, 0, 0), (W // 2, W // 4)),        # +x: the centre of the image
-    ((0, 0, -1), (W // 4, W // 4)),       # -z: u = 1/4
-    ((-1, 0, 0), (0, W // 4)),            # -x: the left (and right) edge
-])
+@pytest.mark.parametrize(
+    "direction, pixel",
+    [
+        ((0, 0, 1), (3 * W // 4, W // 4)),  # +z, the MatCap's centre: u = 3/4 on the equator
+        ((1, 0, 0), (W // 2, W // 4)),  # +x: the centre of the image
+        ((0, 0, -1), (W // 4, W // 4)),  # -z: u = 1/4
+        ((-1, 0, 0), (0, W // 4)),  # -x: the left (and right) edge
+    ],
+)
 def test_known_directions_land_on_their_pixels(direction, pixel):
     app = spot_appearance(direction, direction)
     image = latlong(app, component="high", width=W)
@@ -96,8 +101,14 @@ def test_values_carry_alpha0_and_both_is_the_sum():
 def test_rotation_moves_the_spot(ctx, tmp_path):
     app = spot_appearance((0, 0, 1), (0, 0, 1))
     # a light seen at d is seen at Q d: +z turned by 90 degrees about y goes to +x
-    out = envmap(ctx, app, tmp_path / "r.exr", component="high", width=W,
-                 edits=[{"op": "rotate", "axis": "y", "degrees": 90}])
+    out = envmap(
+        ctx,
+        app,
+        tmp_path / "r.exr",
+        component="high",
+        width=W,
+        edits=[{"op": "rotate", "axis": "y", "degrees": 90}],
+    )
     image, header = read_exr(out)
     assert np.allclose(rotation_matrix("y", 90) @ [0, 0, 1], [1, 0, 0], atol=1e-12)
     i, j = brightest(image)
@@ -114,8 +125,9 @@ def test_envmap_cli(tmp_path):
     app = spot_appearance((0, 0, 1), (0, 1, 0), size=32)
     app.save(tmp_path, "spot")
     out = tmp_path / "env.exr"
-    result = CliRunner().invoke(main, ["envmap", str(tmp_path / "spot.json"), "-o", str(out), "--width", "64",
-                                       "--component", "both"])
+    result = CliRunner().invoke(
+        main, ["envmap", str(tmp_path / "spot.json"), "-o", str(out), "--width", "64", "--component", "both"]
+    )
     assert result.exit_code == 0, result.output
     image, _ = read_exr(out)
     assert image.shape == (32, 64, 3)

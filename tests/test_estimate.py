@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from clmatcap.conventions import Disk, disk_mask, luminance, mu_of_nu, normal_to_pixel, unwarp
-from clmatcap.estimate import (
+from clmatcap.decompose.estimate import (
     DERIV_BALANCE_MIN,
     NU_FALLBACK,
     SATURATION_LEVEL,
@@ -28,7 +28,7 @@ from clmatcap.estimate import (
     signatures_reference,
     window_ladder,
 )
-from clmatcap.synth import Primitive, demo_components, primitive_matcap
+from clmatcap.validation.synth import Primitive, demo_components, primitive_matcap
 
 
 def _rel_err(nu: float, truth: float) -> float:
@@ -36,6 +36,7 @@ def _rel_err(nu: float, truth: float) -> float:
 
 
 # --- window ladder and Eq. 6 -------------------------------------------------
+
 
 def test_window_ladder_is_geometric_up_to_half_pi():
     eps = window_ladder()
@@ -62,10 +63,13 @@ def test_eq6_undoes_the_product_of_gaussians():
 
 # --- kernel vs numpy reference ----------------------------------------------
 
+
 def _test_image(size=64):
-    img, disk, _ = primitive_matcap(size, [Primitive("blob", 0.6, 0.4, 0.02),
-                                           Primitive("edge", -0.5, 2.0, 0.01, rising=False)],
-                                    background=0.05)
+    img, disk, _ = primitive_matcap(
+        size,
+        [Primitive("blob", 0.6, 0.4, 0.02), Primitive("edge", -0.5, 2.0, 0.01, rising=False)],
+        background=0.05,
+    )
     rng = np.random.default_rng(3)
     img = img + (rng.random(img.shape) * 0.01).astype(np.float32)
     return luminance(img).astype(np.float32), disk
@@ -74,8 +78,9 @@ def _test_image(size=64):
 def test_signature_kernel_matches_numpy_reference(ctx):
     lum, disk = _test_image(64)
     # centre, pole, near the rim, on the features, and one pixel outside the disk
-    pixels = np.array([[32, 32], [31, 31], [40, 20], [3, 30], [60, 33], [20, 50], [45, 25],
-                       [12, 12], [50, 47], [0, 0]])
+    pixels = np.array(
+        [[32, 32], [31, 31], [40, 20], [3, 30], [60, 33], [20, 50], [45, 25], [12, 12], [50, 47], [0, 0]]
+    )
     dev = compute_signatures(ctx, lum, disk, pixels)
     ref = signatures_reference(lum, disk, pixels)
     var_w = (dev.epsilons / 3.0) ** 2
@@ -85,9 +90,11 @@ def test_signature_kernel_matches_numpy_reference(ctx):
         mismatch = np.isfinite(a) != np.isfinite(b)
         if mismatch.any():
             # only where the reference sits on a validity threshold
-            borderline = (np.abs(ref.balance - DERIV_BALANCE_MIN) < 1e-3) \
-                | (np.abs(ref.value_windowed / var_w - 1.0) < 1e-3) \
+            borderline = (
+                (np.abs(ref.balance - DERIV_BALANCE_MIN) < 1e-3)
+                | (np.abs(ref.value_windowed / var_w - 1.0) < 1e-3)
                 | (np.abs(ref.derivative_windowed / var_w - 1.0) < 1e-3)
+            )
             assert np.all(borderline[mismatch]), name
         both = np.isfinite(a) & np.isfinite(b)
         assert both.sum() > 50, name
@@ -154,10 +161,11 @@ def test_signature_inputs_are_checked(ctx):
 
 # --- Fig. 4 analysis ---------------------------------------------------------
 
+
 def _curves():
     eps = window_ladder()
     u = np.log(eps / 0.1)
-    rise = 1.0 / (1.0 + np.exp(-2.5 * u))          # the initial increase, settling at 1
+    rise = 1.0 / (1.0 + np.exp(-2.5 * u))  # the initial increase, settling at 1
     return eps, u, rise
 
 
@@ -171,7 +179,7 @@ def test_analysis_widest_window_when_no_second_inflection():
 
 def test_analysis_second_inflection_when_the_curve_rises_again():
     eps, u, rise = _curves()
-    v = rise + 0.5 * np.exp(3.0 * (u - np.log(1.0 / 0.1)))   # neighbours enter near ε = 1
+    v = rise + 0.5 * np.exp(3.0 * (u - np.log(1.0 / 0.1)))  # neighbours enter near ε = 1
     pick = analyse_signature(v, np.zeros_like(eps), eps, floor=0.03, signal="value")
     assert pick.case == "inflection"
     assert 0.25 < pick.epsilon < 1.0
@@ -180,7 +188,7 @@ def test_analysis_second_inflection_when_the_curve_rises_again():
 
 def test_analysis_next_minimum_after_an_overshoot():
     eps, u, rise = _curves()
-    bump = 0.3 * np.exp(-((u - np.log(0.3 / 0.1)) ** 2) / 0.3)   # overshoot near ε = 0.3
+    bump = 0.3 * np.exp(-((u - np.log(0.3 / 0.1)) ** 2) / 0.3)  # overshoot near ε = 0.3
     v = rise + bump + 0.5 * np.exp(3.0 * (u - np.log(1.2 / 0.1)))
     pick = analyse_signature(v, np.zeros_like(eps), eps, floor=0.03, signal="value")
     assert pick.case == "minimum"
@@ -196,7 +204,7 @@ def test_analysis_discards_degenerate_signatures():
     nan = np.full(eps.size, np.nan)
     assert analyse_signature(nan, np.zeros_like(eps), eps, floor=0.03, signal="value") is None
     # a curve still climbing steeply where it stops never settled (a flat signal: 36 (ε/3)²)
-    steep = 4.0 * eps ** 2
+    steep = 4.0 * eps**2
     assert analyse_signature(steep, np.zeros_like(eps), eps, floor=0.03, signal="value") is None
 
 
@@ -225,7 +233,7 @@ def test_analysis_condition_rejects_plateaus_narrower_than_the_feature():
     assert v[k_shelf] > 3.0 * (eps[k_shelf] / 3.0) ** 2
     free = analyse_signature(v, np.ones_like(eps), eps, floor=0.025, signal="derivative")
     cond = analyse_signature(v, np.ones_like(eps), eps, floor=0.025, signal="derivative", condition=3.0)
-    assert free.variance < 0.5 * nu           # the shelf is taken for the second inflection
+    assert free.variance < 0.5 * nu  # the shelf is taken for the second inflection
     assert cond.variance == pytest.approx(nu, rel=0.02)
     assert cond.variance <= 3.0 * (cond.epsilon / 3.0) ** 2
     # a curve whose plateau is well conditioned is analysed the same either way
@@ -248,9 +256,14 @@ def test_analysis_floor_and_ceiling():
 # --- Fig. 5: accuracy on analytic primitives --------------------------------
 
 FIG5 = [  # kind, theta, phi, variance: blobs judged on R, edges on R'
-    ("blob", 0.70, 0.4, 0.005), ("blob", 0.90, 2.5, 0.01), ("blob", -0.60, -2.0, 0.02),
-    ("blob", 0.50, 1.2, 0.05), ("blob", 0.45, -0.7, 0.1),
-    ("edge", 0.80, 0.3, 0.005), ("edge", 0.60, 2.2, 0.02), ("edge", -0.50, -1.5, 0.05),
+    ("blob", 0.70, 0.4, 0.005),
+    ("blob", 0.90, 2.5, 0.01),
+    ("blob", -0.60, -2.0, 0.02),
+    ("blob", 0.50, 1.2, 0.05),
+    ("blob", 0.45, -0.7, 0.1),
+    ("edge", 0.80, 0.3, 0.005),
+    ("edge", 0.60, 2.2, 0.02),
+    ("edge", -0.50, -1.5, 0.05),
     ("edge", 0.45, -2.8, 0.1),
 ]
 
@@ -262,8 +275,9 @@ def test_fig5_accuracy_at_three_resolutions(ctx):
         for kind, theta, phi, var in FIG5:
             prim = Primitive(kind, theta, phi, var, rising=phi > 0)
             img, disk, _ = primitive_matcap(size, prim)
-            est = estimate_component(ctx, img, disk, rois=[prim.roi(disk)],
-                                     signal="value" if kind == "blob" else "derivative")
+            est = estimate_component(
+                ctx, img, disk, rois=[prim.roi(disk)], signal="value" if kind == "blob" else "derivative"
+            )
             assert est.signal == ("value" if kind == "blob" else "derivative")
             assert not est.auto_roi and est.rois == [prim.roi(disk)]
             results[(size, kind, theta, var)] = est.nu
@@ -292,12 +306,16 @@ def test_fig5_float_in_wide_boxes(ctx, size, width):
 
 
 def test_several_primitives_in_one_matcap(ctx):
-    prims = [Primitive("blob", 0.7, 0.3, 0.005), Primitive("blob", 0.8, 2.4, 0.02),
-             Primitive("edge", 0.75, -1.8, 0.01)]
+    prims = [
+        Primitive("blob", 0.7, 0.3, 0.005),
+        Primitive("blob", 0.8, 2.4, 0.02),
+        Primitive("edge", 0.75, -1.8, 0.01),
+    ]
     img, disk, truth = primitive_matcap(256, prims)
     for prim in truth:
-        est = estimate_component(ctx, img, disk, rois=[prim.roi(disk)],
-                                 signal="value" if prim.kind == "blob" else "derivative")
+        est = estimate_component(
+            ctx, img, disk, rois=[prim.roi(disk)], signal="value" if prim.kind == "blob" else "derivative"
+        )
         assert _rel_err(est.nu, prim.variance) <= 0.05
 
 
@@ -312,6 +330,7 @@ def test_auto_signal_matches_the_feature(ctx, kind, var):
 
 
 # --- automatic ROIs ------------------------------------------------------------
+
 
 @pytest.mark.parametrize("size", [128, 256])
 @pytest.mark.parametrize("kind, theta, var", [("blob", 0.7, 0.005), ("blob", 0.8, 0.02), ("edge", 0.8, 0.01)])
@@ -348,7 +367,7 @@ def test_auto_roi_on_the_demo_specular(ctx, size):
 
 def test_auto_roi_avoids_a_clamped_highlight(ctx):
     size = 128
-    clamped = Primitive("blob", 0.2, 0.8, 0.01, amplitude=3.0)   # its top is clipped to 1
+    clamped = Primitive("blob", 0.2, 0.8, 0.01, amplitude=3.0)  # its top is clipped to 1
     other = Primitive("blob", 0.8, 0.0, 0.005, amplitude=0.7, ring=True)
     img, disk, _ = primitive_matcap(size, [clamped, other])
     img = np.minimum(img, 1.0)
@@ -357,13 +376,13 @@ def test_auto_roi_avoids_a_clamped_highlight(ctx):
     est = estimate_component(ctx, img, disk)
     assert est.auto_roi and est.rois
     for x0, y0, x1, y1 in est.rois:
-        assert not sat[max(0, y0 - 2):y1 + 2, max(0, x0 - 2):x1 + 2].any()
+        assert not sat[max(0, y0 - 2) : y1 + 2, max(0, x0 - 2) : x1 + 2].any()
     assert _rel_err(est.nu, other.variance) <= 0.15
     # the same when the mask is given, as for a high-frequency component of a clamped input
     high = img * 0.5
     est2 = estimate_component(ctx, high, disk, saturated=sat)
     for x0, y0, x1, y1 in est2.rois:
-        assert not sat[max(0, y0 - 2):y1 + 2, max(0, x0 - 2):x1 + 2].any()
+        assert not sat[max(0, y0 - 2) : y1 + 2, max(0, x0 - 2) : x1 + 2].any()
 
 
 def test_auto_roi_ignores_noise_and_flat_regions(ctx):
@@ -390,12 +409,15 @@ def test_auto_roi_finds_a_blob_in_noise(ctx):
     prim = Primitive("blob", 0.6, 0.5, 0.01, ring=True)
     img, disk, _ = primitive_matcap(256, prim, background=0.1)
     rng = np.random.default_rng(11)
-    img = img + (rng.normal(0.0, 0.005, img.shape[:2])[..., None] * disk_mask(disk)[..., None]).astype(np.float32)
+    img = img + (rng.normal(0.0, 0.005, img.shape[:2])[..., None] * disk_mask(disk)[..., None]).astype(
+        np.float32
+    )
     est = estimate_component(ctx, img, disk)
     assert est.signal == "value" and _rel_err(est.nu, prim.variance) <= 0.15
 
 
 # --- base colour, results, errors --------------------------------------------
+
 
 def test_base_color_is_read_at_the_maximum_luminance():
     img, disk, _ = primitive_matcap(64, Primitive("blob", 0.5, 1.0, 0.01), color=(0.9, 0.5, 0.2))
@@ -437,8 +459,14 @@ def test_bad_inputs(ctx):
     bad[16, 16, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         estimate_component(ctx, bad, disk)
-    for roi, why in [((5, 5, 5, 9), "non-empty"), ((0, 0, 40, 4), "non-empty"), ((0, 0, 2, 2), "disk"),
-                     ((1.5, 2, 6, 7), "integers"), ((1, 2, 3), "integers"), (("a", 2, 3, 4), "integers")]:
+    for roi, why in [
+        ((5, 5, 5, 9), "non-empty"),
+        ((0, 0, 40, 4), "non-empty"),
+        ((0, 0, 2, 2), "disk"),
+        ((1.5, 2, 6, 7), "integers"),
+        ((1, 2, 3), "integers"),
+        (("a", 2, 3, 4), "integers"),
+    ]:
         with pytest.raises(ValueError, match=why):
             estimate_component(ctx, img, disk, rois=[roi])
     with pytest.raises(ValueError, match="empty"):
@@ -449,9 +477,11 @@ def test_bad_inputs(ctx):
 
 # --- plot ------------------------------------------------------------------------
 
+
 def test_plot_signatures(ctx, tmp_path):
     pytest.importorskip("matplotlib")
-    from clmatcap.plot import plot_signatures
+    from clmatcap.export.plot import plot_signatures
+
     demo = demo_components(96)
     est = estimate_component(ctx, demo["high"], demo["disk"])
     out = plot_signatures(est, tmp_path / "sig.png")
@@ -461,7 +491,8 @@ def test_plot_signatures(ctx, tmp_path):
 
 
 def test_plot_without_matplotlib(ctx, tmp_path, monkeypatch):
-    from clmatcap.plot import plot_signatures
+    from clmatcap.export.plot import plot_signatures
+
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     est = estimate_component(ctx, np.zeros((32, 32, 3), np.float32), Disk.inscribed(32, 32))
     with pytest.raises(RuntimeError, match="matplotlib"):

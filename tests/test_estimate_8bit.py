@@ -1,7 +1,7 @@
 """Variance estimation on 8-bit inputs and on user boxes wider than the feature (paper §3.3, Fig. 5).
 
 The Fig. 5 primitives of tests/test_estimate.py, each written to an 8-bit
-sRGB image in memory (:func:`clmatcap.synth.quantize_srgb8`: what reading an
+sRGB image in memory (:func:`clmatcap.validation.synth.quantize_srgb8`: what reading an
 8-bit PNG gives) and measured in user boxes 4x wider than the tight 5 x 5
 ones, up to 64 x 64 pixels, with the signal given (R for blobs, R' for edges)
 and with ``signal="auto"``.
@@ -14,15 +14,20 @@ import math
 import numpy as np
 import pytest
 
-from clmatcap.estimate import estimate_component
-from clmatcap.images import srgb_decode, srgb_encode
-from clmatcap.synth import Primitive, primitive_matcap, quantize_srgb8
+from clmatcap.decompose.estimate import estimate_component
+from clmatcap.io.images import srgb_decode, srgb_encode
+from clmatcap.validation.synth import Primitive, primitive_matcap, quantize_srgb8
 
 # the nine primitives of tests/test_estimate.py FIG5: kind, theta, phi, variance
 FIG5 = [
-    ("blob", 0.70, 0.4, 0.005), ("blob", 0.90, 2.5, 0.01), ("blob", -0.60, -2.0, 0.02),
-    ("blob", 0.50, 1.2, 0.05), ("blob", 0.45, -0.7, 0.1),
-    ("edge", 0.80, 0.3, 0.005), ("edge", 0.60, 2.2, 0.02), ("edge", -0.50, -1.5, 0.05),
+    ("blob", 0.70, 0.4, 0.005),
+    ("blob", 0.90, 2.5, 0.01),
+    ("blob", -0.60, -2.0, 0.02),
+    ("blob", 0.50, 1.2, 0.05),
+    ("blob", 0.45, -0.7, 0.1),
+    ("edge", 0.80, 0.3, 0.005),
+    ("edge", 0.60, 2.2, 0.02),
+    ("edge", -0.50, -1.5, 0.05),
     ("edge", 0.45, -2.8, 0.1),
 ]
 SIZES = (128, 256, 512)
@@ -62,7 +67,9 @@ def _measure(ctx, size: int, width: int, signal: str, shift: int) -> list[float]
         img, disk, prim = _fig5_8bit(size, k)
         x0, y0, x1, y1 = prim.box(disk, width, clip=False)
         box = [max(0, x0 + shift), max(0, y0 + shift), min(size, x1 + shift), min(size, y1 + shift)]
-        est = estimate_component(ctx, img, disk, rois=[box], signal=_wanted(kind) if signal == "given" else signal)
+        est = estimate_component(
+            ctx, img, disk, rois=[box], signal=_wanted(kind) if signal == "given" else signal
+        )
         assert est.signal == _wanted(kind), (size, width, signal, kind, var)
         errs.append(abs(est.nu / var - 1.0))
     return errs
@@ -70,17 +77,19 @@ def _measure(ctx, size: int, width: int, signal: str, shift: int) -> list[float]
 
 # --- the 8-bit copy ---------------------------------------------------------------
 
+
 def test_quantize_srgb8_is_an_8bit_file(tmp_path):
     rng = np.random.default_rng(5)
-    lin = rng.random((9, 7, 3)).astype(np.float32) * 1.2 - 0.1       # out-of-range values are clipped
+    lin = rng.random((9, 7, 3)).astype(np.float32) * 1.2 - 0.1  # out-of-range values are clipped
     q = quantize_srgb8(lin)
     assert q.dtype == np.float32 and q.shape == lin.shape
     codes = np.rint(srgb_encode(q) * 255.0)
-    np.testing.assert_allclose(srgb_decode(codes / 255.0), q, rtol=1e-6, atol=1e-7)   # on the lattice
-    np.testing.assert_array_equal(quantize_srgb8(q), q)                             # idempotent
-    # the same codes as an 8-bit PNG written by clmatcap.images.write_image
+    np.testing.assert_allclose(srgb_decode(codes / 255.0), q, rtol=1e-6, atol=1e-7)  # on the lattice
+    np.testing.assert_array_equal(quantize_srgb8(q), q)  # idempotent
+    # the same codes as an 8-bit PNG written by clmatcap.io.images.write_image
     oiio = pytest.importorskip("OpenImageIO")
-    from clmatcap.images import write_image
+    from clmatcap.io.images import write_image
+
     path = tmp_path / "q.png"
     write_image(path, lin)
     inp = oiio.ImageInput.open(str(path))
@@ -106,6 +115,7 @@ def test_primitive_box():
 
 
 # --- Fig. 5 on 8-bit files ------------------------------------------------------------
+
 
 @pytest.mark.parametrize("size", SIZES)
 def test_fig5_8bit_tight_boxes(ctx, size):
@@ -137,8 +147,10 @@ def test_result_does_not_degrade_as_the_box_grows(ctx):
     # the old rule's worst cases: wide edges at 256 and 512 px, 58-80 % low even in 5 x 5 boxes
     for size, k in ((256, 7), (256, 8), (512, 7)):
         img, disk, prim = _fig5_8bit(size, k)
-        nus = [estimate_component(ctx, img, disk, rois=[prim.box(disk, w)], signal="derivative").nu
-               for w in (5, 11, 21, 41, 64)]
+        nus = [
+            estimate_component(ctx, img, disk, rois=[prim.box(disk, w)], signal="derivative").nu
+            for w in (5, 11, 21, 41, 64)
+        ]
         assert max(abs(nu / prim.variance - 1.0) for nu in nus) <= 0.05, (size, k, nus)
 
 
@@ -148,11 +160,12 @@ def test_auto_signal_box_off_the_feature_does_not_collapse(ctx, size):
     # old per-pixel choice, flank pixels of the blob answered on R' (about half the variance)
     errs = _errors(ctx, size, 21, "auto", shift=7)
     assert max(errs) <= 0.05, errs
-    img, disk, prim = _fig5_8bit(size, 1)     # the blob of variance 0.01 near the rim
+    img, disk, prim = _fig5_8bit(size, 1)  # the blob of variance 0.01 near the rim
     for shift in (-7, 7):
         x0, y0, x1, y1 = prim.box(disk, 21)
-        est = estimate_component(ctx, img, disk, rois=[[x0 + shift, y0 + shift, x1 + shift, y1 + shift]],
-                                 signal="auto")
+        est = estimate_component(
+            ctx, img, disk, rois=[[x0 + shift, y0 + shift, x1 + shift, y1 + shift]], signal="auto"
+        )
         assert est.signal == "value" and abs(est.nu / prim.variance - 1.0) <= 0.05
 
 

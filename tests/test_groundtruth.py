@@ -7,11 +7,19 @@ import logging
 import numpy as np
 import pytest
 
-from clmatcap.appearance import Appearance, Layer, rotation_matrix
 from clmatcap.conventions import mu_of_nu, paraboloid_directions
-from clmatcap.groundtruth import (ROTATIONS, SCENES, format_table, inner_disk, psnr_srgb, render_scene,
-                                  rotation_table, spherical_mapping)
-from clmatcap.render import render_sphere
+from clmatcap.edit.appearance import Appearance, Layer, rotation_matrix
+from clmatcap.edit.render import render_sphere
+from clmatcap.validation.groundtruth import (
+    ROTATIONS,
+    SCENES,
+    format_table,
+    inner_disk,
+    psnr_srgb,
+    render_scene,
+    rotation_table,
+    spherical_mapping,
+)
 
 log = logging.getLogger(__name__)
 
@@ -25,8 +33,11 @@ def true_layer(name: str, scene, size: int) -> Layer:
     pmap = np.zeros(d.shape)
     for li in scene.lights:
         ang = np.arccos(np.clip(d @ np.asarray(li.direction), -1, 1))
-        pmap += li.intensity * np.exp(-ang ** 2 / (2 * ((1 + mu) ** 2 * nu + li.variance)))[..., None] \
+        pmap += (
+            li.intensity
+            * np.exp(-(ang**2) / (2 * ((1 + mu) ** 2 * nu + li.variance)))[..., None]
             * np.asarray(li.color)
+        )
     return Layer(name, pmap.astype(np.float32), color, nu, mu)
 
 

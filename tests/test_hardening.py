@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from clmatcap.bench import generate
-from clmatcap.cli import main
+from clmatcap.batch.runner import discover, plan_jobs
+from clmatcap.cli.main import main
 from clmatcap.errors import InputError
-from clmatcap.images import srgb_encode, write_image
-from clmatcap.runner import discover, plan_jobs
-from clmatcap.sidecar import SCHEMA_ID, read_sidecar
+from clmatcap.format.sidecar import SCHEMA_ID, read_sidecar
+from clmatcap.io.images import srgb_encode, write_image
+from clmatcap.validation.bench import generate
 
 SIZE = 16
 
@@ -78,7 +78,7 @@ def test_mirrored_subfolders_are_computed_from_normalised_paths(tmp_path):
 
 DISCOVER = """
 import sys
-from clmatcap.runner import discover
+from clmatcap.batch.runner import discover
 for s in discover([sys.argv[1]], base=sys.argv[2]):
     print(s.path.name, s.exists)
 """
@@ -93,8 +93,9 @@ def test_symlink_loops_end_and_the_image_is_found_once(tmp_path, spec):
     (lib / "up").symlink_to("..", target_is_directory=True)
     # In a subprocess, so that a discovery that loops is killed by the timeout instead of hanging the suite.
     try:
-        proc = subprocess.run([sys.executable, "-c", DISCOVER, spec, str(tmp_path)], capture_output=True,
-                              text=True, timeout=60)
+        proc = subprocess.run(
+            [sys.executable, "-c", DISCOVER, spec, str(tmp_path)], capture_output=True, text=True, timeout=60
+        )
     except subprocess.TimeoutExpired:
         pytest.fail(f"discover({spec!r}) did not end within 60 s: it follows symlink loops")
     assert proc.returncode == 0, proc.stderr
@@ -124,7 +125,9 @@ def test_an_unreadable_subfolder_is_reported_as_failed(tmp_path, monkeypatch, sp
 
     sources = discover([spec])
     failed = [s for s in sources if s.error]
-    assert [(s.path.as_posix(), s.error) for s in failed] == [("lib/locked", "cannot read folder: permission denied")]
+    assert [(s.path.as_posix(), s.error) for s in failed] == [
+        ("lib/locked", "cannot read folder: permission denied")
+    ]
 
     code, out, err = invoke("convert", spec, "-o", "out", "--size", SIZE, "--json")
     assert code == 1, err
@@ -139,7 +142,10 @@ def test_an_unreadable_subfolder_is_reported_as_failed(tmp_path, monkeypatch, sp
 
 def sidecar(tmp_path: Path, **low) -> Path:
     entry = {"file": "m.low.exr", "base_color": [0.5, 0.5, 0.5], "nu": 0.1, "mu": 0.5}
-    data = {"schema": SCHEMA_ID, "components": {"low": {**entry, **low}, "high": {**entry, "file": "m.high.exr"}}}
+    data = {
+        "schema": SCHEMA_ID,
+        "components": {"low": {**entry, **low}, "high": {**entry, "file": "m.high.exr"}},
+    }
     path = tmp_path / "m.json"
     path.write_text(json.dumps(data))
     return path
@@ -162,15 +168,18 @@ def test_an_image_instead_of_a_sidecar_is_one_line(tmp_path, command, output):
     assert not (tmp_path / output).exists()
 
 
-@pytest.mark.parametrize("low,words", [
-    ({"mu": "0.5"}, "component 'low': mu must be a number in [0, 1]"),
-    ({"mu": 3}, "component 'low': mu must be a number in [0, 1]"),
-    ({"base_color": "123"}, "component 'low': base_color must be a list of 3 numbers"),
-    ({"base_color": [1, 2]}, "component 'low': base_color must be a list of 3 numbers"),
-    ({"nu": -1}, "component 'low': nu must be a number >= 0"),
-    ({"nu": True}, "component 'low': nu must be a number >= 0"),
-    ({"file": 7}, "component 'low': file must be"),
-])
+@pytest.mark.parametrize(
+    "low,words",
+    [
+        ({"mu": "0.5"}, "component 'low': mu must be a number in [0, 1]"),
+        ({"mu": 3}, "component 'low': mu must be a number in [0, 1]"),
+        ({"base_color": "123"}, "component 'low': base_color must be a list of 3 numbers"),
+        ({"base_color": [1, 2]}, "component 'low': base_color must be a list of 3 numbers"),
+        ({"nu": -1}, "component 'low': nu must be a number >= 0"),
+        ({"nu": True}, "component 'low': nu must be a number >= 0"),
+        ({"file": 7}, "component 'low': file must be"),
+    ],
+)
 @pytest.mark.parametrize("command,output", [("render", "r.png"), ("bake", "b.png"), ("envmap", "e.exr")])
 def test_hostile_sidecars_are_one_line(tmp_path, command, output, low, words):
     path = sidecar(tmp_path, **low)
@@ -178,13 +187,16 @@ def test_hostile_sidecars_are_one_line(tmp_path, command, output, low, words):
     assert_one_error_line(code, err, str(path), words)
 
 
-@pytest.mark.parametrize("data,words", [
-    ({"schema": SCHEMA_ID}, "not a clmatcap sidecar: no 'components' object"),
-    ({"schema": SCHEMA_ID, "components": {"high": {}}}, "component 'low': missing"),
-    ({"schema": SCHEMA_ID, "components": []}, "no 'components' object"),
-    ([1, 2], "not a clmatcap sidecar: not a JSON object"),
-    ({"schema": "other"}, "not a clmatcap sidecar: schema is not"),
-])
+@pytest.mark.parametrize(
+    "data,words",
+    [
+        ({"schema": SCHEMA_ID}, "not a clmatcap sidecar: no 'components' object"),
+        ({"schema": SCHEMA_ID, "components": {"high": {}}}, "component 'low': missing"),
+        ({"schema": SCHEMA_ID, "components": []}, "no 'components' object"),
+        ([1, 2], "not a clmatcap sidecar: not a JSON object"),
+        ({"schema": "other"}, "not a clmatcap sidecar: schema is not"),
+    ],
+)
 def test_sidecars_without_usable_components_are_one_line(tmp_path, data, words):
     path = tmp_path / "m.json"
     path.write_text(json.dumps(data))
@@ -210,9 +222,7 @@ def test_image_writes_never_follow_a_planted_temporary_symlink(tmp_path, monkeyp
     import itertools
     import secrets
 
-    import numpy as np
-
-    from clmatcap.images import read_exr, write_exr
+    from clmatcap.io.images import read_exr, write_exr
 
     victim = tmp_path / "victim.txt"
     victim.write_text("keep me")

@@ -1,4 +1,4 @@
-"""Reading MatCaps and writing images (clmatcap.images), on files made with OpenImageIO in tmp_path."""
+"""Reading MatCaps and writing images (clmatcap.io.images), on files made with OpenImageIO in tmp_path."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from clmatcap import images
 from clmatcap.conventions import Disk
 from clmatcap.errors import InputError
-from clmatcap.images import (
+from clmatcap.io import images
+from clmatcap.io.images import (
     MAX_SIDE,
     read_exr,
     read_matcap,
@@ -24,7 +24,9 @@ from clmatcap.images import (
 )
 
 
-def write_oiio(path: Path, pixels: np.ndarray, fmt: str, *, channels=None, attrs=None, alpha_channel=None) -> Path:
+def write_oiio(
+    path: Path, pixels: np.ndarray, fmt: str, *, channels=None, attrs=None, alpha_channel=None
+) -> Path:
     """Write a test image straight with OpenImageIO (independent of the code under test)."""
     a = np.asarray(pixels)
     if a.ndim == 2:
@@ -84,7 +86,9 @@ def test_srgb_decode_agrees_with_openimageio():
     buf = oiio.ImageBuf(oiio.ImageSpec(256, 1, 3, "float"))
     buf.set_pixels(oiio.ROI(0, 256, 0, 1, 0, 1, 0, 3), v)
     lin = oiio.ImageBufAlgo.colorconvert(buf, "srgb_rec709_scene", "lin_rec709_scene").get_pixels(oiio.FLOAT)
-    assert np.abs(lin[0, :, 0] - srgb_decode(v[0, :, 0])).max() < 1e-4  # OIIO's own is a float32 approximation
+    assert (
+        np.abs(lin[0, :, 0] - srgb_decode(v[0, :, 0])).max() < 1e-4
+    )  # OIIO's own is a float32 approximation
 
 
 # ----------------------------------------------------------------------------- reading formats
@@ -146,7 +150,9 @@ def test_png_tagged_linear_or_gamma_is_decoded_as_tagged(tmp_path):
     mg = read_matcap(g)
     assert mg.colorspace == "gamma2.2"
     assert np.allclose(mg.rgb, (codes / 65535.0) ** 2.2, atol=2e-7)
-    assert np.array_equal(read_matcap(g, colorspace="srgb").rgb, srgb_decode(codes / 65535.0).astype(np.float32))
+    assert np.array_equal(
+        read_matcap(g, colorspace="srgb").rgb, srgb_decode(codes / 65535.0).astype(np.float32)
+    )
 
 
 def test_greyscale_jpeg_is_made_rgb(tmp_path):
@@ -167,7 +173,9 @@ def test_grey_alpha_png_with_real_alpha_gives_the_disk(tmp_path):
     mask = sphere_disk_mask(w, h, cx, cy, r)
     y = (ramp_rgb(h, w)[..., 0] * 65535).astype(np.uint16)
     a = np.where(mask, 65535, 0).astype(np.uint16)
-    p = write_oiio(tmp_path / "ya.png", np.stack([y, a], axis=-1), "uint16", channels=("Y", "A"), alpha_channel=1)
+    p = write_oiio(
+        tmp_path / "ya.png", np.stack([y, a], axis=-1), "uint16", channels=("Y", "A"), alpha_channel=1
+    )
     m = read_matcap(p)
     assert m.rgb.shape == (h, w, 3) and np.array_equal(m.rgb[..., 0], m.rgb[..., 1])
     # Stored (straight) colour is kept even where alpha is 0.
@@ -183,7 +191,9 @@ def test_rgba_png_with_antialiased_alpha_gives_a_subpixel_disk(tmp_path):
     ss = 8
     o = (np.arange(ss) + 0.5) / ss
     xs = (np.arange(w)[:, None] + o).ravel()
-    cov = (((xs[None, :] - cx) ** 2 + (xs[:, None] - cy) ** 2) < r * r).reshape(h, ss, w, ss).mean(axis=(1, 3))
+    cov = (
+        (((xs[None, :] - cx) ** 2 + (xs[:, None] - cy) ** 2) < r * r).reshape(h, ss, w, ss).mean(axis=(1, 3))
+    )
     rgba = np.concatenate([np.full((h, w, 3), 0.5), cov[..., None]], axis=-1)
     p = write_oiio(tmp_path / "rgba.png", (rgba * 255).round().astype(np.uint8), "uint8", alpha_channel=3)
     m = read_matcap(p)
@@ -359,7 +369,9 @@ def test_a_margin_sphere_in_an_8bit_png_is_found(tmp_path):
     ss = 8
     o = (np.arange(ss) + 0.5) / ss
     xs = (np.arange(w)[:, None] + o).ravel()
-    cov = (((xs[None, :] - cx) ** 2 + (xs[:, None] - cy) ** 2) < r * r).reshape(h, ss, w, ss).mean(axis=(1, 3))
+    cov = (
+        (((xs[None, :] - cx) ** 2 + (xs[:, None] - cy) ** 2) < r * r).reshape(h, ss, w, ss).mean(axis=(1, 3))
+    )
     enc = cov[..., None] * np.array([0.8, 0.6, 0.4]) + (1 - cov[..., None]) * np.array([0.2, 0.2, 0.25])
     m = read_matcap(write_oiio(tmp_path / "margin.png", (enc * 255).round().astype(np.uint8), "uint8"))
     assert m.source["disk"]["method"] == "background"
@@ -649,7 +661,11 @@ def test_every_real_matcap_reads_with_sensible_ranges(real_matcaps):
 
 @pytest.mark.realset
 def test_real_alpha_files(real_matcaps):
-    for name in ["plasticity_ceramic_dark.png", "plasticity_reflection_check_vertical.png", "blender53_fullmetal.exr"]:
+    for name in [
+        "plasticity_ceramic_dark.png",
+        "plasticity_reflection_check_vertical.png",
+        "blender53_fullmetal.exr",
+    ]:
         m = read_matcap(real_matcaps / name)
         assert m.alpha is not None and m.source["alpha"] == "varying", name
     m = read_matcap(real_matcaps / "imp_basic_side.png")  # grey + constant alpha

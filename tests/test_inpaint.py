@@ -1,4 +1,4 @@
-"""Blind-spot filling (clmatcap.inpaint, paper §4.2): the Poisson solver on cases with a known
+"""Blind-spot filling (clmatcap.decompose.inpaint, paper §4.2): the Poisson solver on cases with a known
 answer (a manufactured solution, a harmonic function), the radial guidance against its closed-form
 solution on a disc, and the full inpainting of unwarped maps."""
 
@@ -10,12 +10,11 @@ import time
 import numpy as np
 import pytest
 
-from clmatcap.conventions import paraboloid_directions
-
-from clmatcap import conventions, inpaint
-from clmatcap.conventions import Disk
-from clmatcap.inpaint import inpaint_blind_spot, poisson_fill, radial_guidance
-from clmatcap.paraboloid import unwarp_to_paraboloid
+from clmatcap import conventions
+from clmatcap.conventions import Disk, paraboloid_directions
+from clmatcap.decompose.inpaint import inpaint_blind_spot, poisson_fill, radial_guidance
+from clmatcap.decompose.paraboloid import unwarp_to_paraboloid
+from clmatcap.decompose import inpaint
 
 log = logging.getLogger(__name__)
 
@@ -34,21 +33,23 @@ def forward_differences(f: np.ndarray):
 def poisson_residual(f, unknown, gx, gy):
     """Σ_q (f_q - f_p - v_pq) over the in-image 4-neighbours q of each unknown p, v the forward guidance."""
     res = np.zeros_like(f)
-    res[:, :-1] += f[:, 1:] - f[:, :-1] - gx          # right neighbour
-    res[:, 1:] += f[:, :-1] - f[:, 1:] + gx           # left neighbour
-    res[:-1, :] += f[1:, :] - f[:-1, :] - gy          # neighbour below
-    res[1:, :] += f[:-1, :] - f[1:, :] + gy           # neighbour above
+    res[:, :-1] += f[:, 1:] - f[:, :-1] - gx  # right neighbour
+    res[:, 1:] += f[:, :-1] - f[:, 1:] + gx  # left neighbour
+    res[:-1, :] += f[1:, :] - f[:-1, :] - gy  # neighbour below
+    res[1:, :] += f[:-1, :] - f[1:, :] + gy  # neighbour above
     return res[unknown]
 
 
 def smooth_map_component(disk: Disk) -> np.ndarray:
     n, _ = conventions.disk_normals(disk)
     _, phi = conventions.theta_phi(n)
-    return np.stack([0.6 + 0.4 * n[..., 0], 0.5 + 0.3 * np.cos(5 * phi), 0.2 + 0.8 * n[..., 1] ** 2],
-                    axis=-1).astype(np.float32)
+    return np.stack(
+        [0.6 + 0.4 * n[..., 0], 0.5 + 0.3 * np.cos(5 * phi), 0.2 + 0.8 * n[..., 1] ** 2], axis=-1
+    ).astype(np.float32)
 
 
 # --- the solver ----------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("channels", [None, 3])
 def test_manufactured_solution(channels):
@@ -57,10 +58,10 @@ def test_manufactured_solution(channels):
     x, y, rho, _ = polar_grid(size)
     f = np.sin(0.07 * x) * np.cos(0.05 * y) + 1e-3 * x * y + 0.5
     if channels:
-        f = np.stack([f, f ** 2, np.exp(-rho / 40)], axis=-1)
+        f = np.stack([f, f**2, np.exp(-rho / 40)], axis=-1)
     unknown = np.hypot(x - 7, y + 4) < 30
     image = f.copy()
-    image[unknown] = 123.0                             # ignored
+    image[unknown] = 123.0  # ignored
     gx, gy = forward_differences(f)
     got = poisson_fill(image, unknown, gx, gy, tol=1e-12)
     assert got.shape == f.shape and got.dtype == np.float64
@@ -73,7 +74,7 @@ def test_manufactured_solution_touching_the_border():
     size = 64
     x, y, _, _ = polar_grid(size)
     f = np.cos(0.1 * x + 0.05 * y)
-    unknown = (x > 5) & (np.abs(y) < 20)               # reaches the right border
+    unknown = (x > 5) & (np.abs(y) < 20)  # reaches the right border
     gx, gy = forward_differences(f)
     got = poisson_fill(np.where(unknown, 0.0, f), unknown, gx, gy, tol=1e-12)
     assert np.abs(got - f).max() < 1e-5
@@ -96,7 +97,7 @@ def test_direct_fallback_when_the_iteration_stops_short(caplog):
     f = 0.5 + 0.2 * np.sin(0.2 * x) * np.sin(0.3 * y)
     unknown = np.hypot(x, y) < 15
     gx, gy = forward_differences(f)
-    with caplog.at_level(logging.WARNING, logger="clmatcap.inpaint"):
+    with caplog.at_level(logging.WARNING, logger="clmatcap.decompose.inpaint"):
         got = poisson_fill(f * ~unknown, unknown, gx, gy, tol=1e-15, maxiter=1)
     assert "solving" in caplog.text and "directly" in caplog.text
     assert np.abs(got - f).max() < 1e-10
@@ -119,14 +120,15 @@ def test_solver_rejects_bad_input():
     with pytest.raises(ValueError, match="does not match"):
         poisson_fill(img, np.zeros((8, 8), bool))
     bad = img.copy()
-    bad[0, 0] = np.nan                                 # under the mask: ignored
+    bad[0, 0] = np.nan  # under the mask: ignored
     assert np.isfinite(poisson_fill(bad, np.eye(16, dtype=bool))).all()
-    bad[0, 1] = np.nan                                 # a known pixel
+    bad[0, 1] = np.nan  # a known pixel
     with pytest.raises(ValueError, match="non-finite"):
         poisson_fill(bad, np.eye(16, dtype=bool))
 
 
 # --- the radial guidance -------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("k", [1, 3, 8])
 def test_radial_fill_matches_the_disc_solution(k):
@@ -139,16 +141,16 @@ def test_radial_fill_matches_the_disc_solution(k):
     gx, gy, initial = radial_guidance(image, unknown)
     filled = poisson_fill(image, unknown, gx, gy, initial=initial, tol=1e-10)
     membrane = poisson_fill(image, unknown, tol=1e-10)
-    np.testing.assert_allclose(filled[unknown, 1], 0.7, atol=1e-9)     # constant channel stays so
+    np.testing.assert_allclose(filled[unknown, 1], 0.7, atol=1e-9)  # constant channel stays so
     for x in (0.25, 0.5, 0.8):
         ring = np.abs(rho / radius - x) < 0.02
         amplitude = 2 * np.mean((filled[ring, 0] - 1) * np.cos(k * phi[ring])) / 0.5
         amplitude_sin = 2 * np.mean((filled[ring, 2] - 1) * np.sin(k * phi[ring])) / 0.3
-        theory = (k * k * x * x - 4 * x ** k) / (k * k - 4)
+        theory = (k * k * x * x - 4 * x**k) / (k * k - 4)
         assert amplitude == pytest.approx(theory, rel=0.05)
         assert amplitude_sin == pytest.approx(theory, rel=0.05)
         lap = 2 * np.mean((membrane[ring, 0] - 1) * np.cos(k * phi[ring])) / 0.5
-        assert lap == pytest.approx(x ** k, rel=0.05, abs=2e-3)
+        assert lap == pytest.approx(x**k, rel=0.05, abs=2e-3)
 
 
 def test_guidance_is_tangential_and_fades_to_the_centre():
@@ -168,6 +170,7 @@ def test_guidance_is_tangential_and_fades_to_the_centre():
 
 
 # --- the full inpainting -------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("mu", [0.0, 0.3, 0.8])
 def test_constant_ring_gives_a_constant_fill(ctx, mu):
@@ -201,8 +204,12 @@ def test_inpainted_map_is_whole_seamless_and_non_negative(ctx, mu):
     back = out[:, size:].astype(np.float64)
     i0, j0 = np.clip(np.floor(bx).astype(int), 0, size - 2), np.clip(np.floor(by).astype(int), 0, size - 2)
     ax, ay = (bx - i0)[:, None], (by - j0)[:, None]
-    want = ((1 - ax) * (1 - ay) * back[j0, i0] + ax * (1 - ay) * back[j0, i0 + 1]
-            + (1 - ax) * ay * back[j0 + 1, i0] + ax * ay * back[j0 + 1, i0 + 1])
+    want = (
+        (1 - ax) * (1 - ay) * back[j0, i0]
+        + ax * (1 - ay) * back[j0, i0 + 1]
+        + (1 - ax) * ay * back[j0 + 1, i0]
+        + ax * ay * back[j0 + 1, i0 + 1]
+    )
     np.testing.assert_allclose(out[j, i], want, atol=1e-5)
     # The fill stays within the range of the colours that bound it.
     assert out.max() <= pmap[known].max() + 1e-6
@@ -211,7 +218,7 @@ def test_inpainted_map_is_whole_seamless_and_non_negative(ctx, mu):
 def test_back_half_without_known_texels_is_reached_from_the_front():
     # Small µ and a wide untrusted rim: only a disc around +z on the front half is known.
     size = 32
-    j, i = np.mgrid[0:size, 0:2 * size]
+    j, i = np.mgrid[0:size, 0 : 2 * size]
     omega = paraboloid_directions(size)
     known = omega[..., 2] > 0.3
     pmap = np.zeros((size, 2 * size, 3), np.float32)
@@ -260,7 +267,8 @@ def test_convergence_on_a_512_map(ctx, record_property):
 
 def test_closed_form_disc_fill_agrees_with_the_poisson_solve(ctx):
     """The large blind spots of small µ are filled in closed form: same problem, same answer."""
-    from clmatcap.synth import demo_components
+    from clmatcap.validation.synth import demo_components
+
     demo = demo_components(160)
     for mu in (0.0, 0.4):
         pmap, known = unwarp_to_paraboloid(ctx, demo["low"] / 0.5, demo["disk"], mu=mu, size=160)
@@ -273,7 +281,7 @@ def test_closed_form_disc_fill_agrees_with_the_poisson_solve(ctx):
 
 
 def test_auto_takes_the_closed_form_for_large_discs(monkeypatch):
-    size = 180                                    # µ = 0: the whole back disc, ~25k texels
+    size = 180  # µ = 0: the whole back disc, ~25k texels
     directions = conventions.paraboloid_directions(size)
     known = directions[..., 2] >= 0
     pmap = np.where(known[..., None], 0.5 + 0.25 * directions, 0.0).astype(np.float32)

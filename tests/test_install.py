@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import clmatcap
-from clmatcap.device import kernel_dir
+from clmatcap.opencl.device import kernel_dir
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -21,18 +21,27 @@ def _editable() -> bool:
 
 def test_every_kernel_source_is_found():
     folder = kernel_dir()
-    for name in ("common.h", "morphology.cl", "signature.cl", "paraboloid.cl"):
+    for name in ("common.h", "separate.cl", "signatures.cl", "paraboloid.cl"):
         assert (folder / name).is_file(), name
 
 
-@pytest.mark.skipif(_editable(), reason="editable development install: the wheel layout is checked on "
-                                         "CI's non-editable install")
+@pytest.mark.skipif(
+    _editable(),
+    reason="editable development install: the wheel layout is checked on CI's non-editable install",
+)
 def test_non_editable_install_ships_kernels_and_schema():
     package = Path(clmatcap.__file__).resolve().parent
-    assert package != REPO / "clmatcap" and "site-packages" in package.parts, \
+    assert package != REPO / "clmatcap" and "site-packages" in package.parts, (
         f"tests imported the checkout ({package}), not the installed package"
+    )
     assert kernel_dir() == package / "kernels"
     files = {str(f) for f in metadata.distribution("clmatcap").files or []}
-    for name in ("kernels/common.h", "kernels/morphology.cl", "kernels/signature.cl", "kernels/paraboloid.cl",
-                 "schemas/decomposition-1.schema.json", "schemas/report-1.schema.json"):
+    for name in (
+        "kernels/common.h",
+        "kernels/separate.cl",
+        "kernels/signatures.cl",
+        "kernels/paraboloid.cl",
+        "schemas/decomposition-1.schema.json",
+        "schemas/report-1.schema.json",
+    ):
         assert f"clmatcap/{name}" in files, name

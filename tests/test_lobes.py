@@ -1,4 +1,4 @@
-"""The forward-model fit of ν (clmatcap.lobes): exact on its own model, and its helpers against references."""
+"""The forward-model fit of ν (clmatcap.decompose.lobes): exact on its own model, and its helpers against references."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 from scipy import optimize
 
 from clmatcap.conventions import Disk, disk_mask, luminance
-from clmatcap.groundtruth import SGLight, Scene, _unit, render_scene
-from clmatcap.lobes import fit_lobes, nonnegative_lstsq, outlier_mask
+from clmatcap.decompose.lobes import fit_lobes, nonnegative_lstsq, outlier_mask
+from clmatcap.validation.groundtruth import Scene, SGLight, _unit, render_scene
 
 TWO = (SGLight(_unit((0.5, 0.6, 0.62)), 1.0), SGLight(_unit((-0.7, -0.3, 0.6)), 0.5))
 
@@ -18,8 +18,14 @@ def test_fit_is_exact_on_its_own_model(low_nu, high_nu):
     scene = Scene("t", TWO, (0.5, 0.5, 0.5), low_nu, (0.4, 0.4, 0.4), high_nu)
     parts = render_scene(scene, 128)
     disk = parts["disk"]
-    fit = fit_lobes(luminance(parts["image"]), disk, trusted=disk_mask(disk),
-                    seeds_high=luminance(parts["high"]), seeds_low=luminance(parts["low"]), nu_high_start=0.01)
+    fit = fit_lobes(
+        luminance(parts["image"]),
+        disk,
+        trusted=disk_mask(disk),
+        seeds_high=luminance(parts["high"]),
+        seeds_low=luminance(parts["low"]),
+        nu_high_start=0.01,
+    )
     assert fit.nu["low"] == pytest.approx(low_nu, rel=1e-3)
     assert fit.nu["high"] == pytest.approx(high_nu, rel=1e-3)
     assert fit.residual < 1e-8
@@ -32,8 +38,15 @@ def test_a_layer_is_fitted_with_one_filter():
     scene = Scene("t", TWO, (0.5, 0.5, 0.5), 0.6, (0.4, 0.4, 0.4), 0.02)
     parts = render_scene(scene, 128)
     disk = parts["disk"]
-    fit = fit_lobes(luminance(parts["high"]), disk, trusted=disk_mask(disk), seeds_high=luminance(parts["high"]),
-                    seeds_low=None, filters=("high",), nu_high_start=0.01)
+    fit = fit_lobes(
+        luminance(parts["high"]),
+        disk,
+        trusted=disk_mask(disk),
+        seeds_high=luminance(parts["high"]),
+        seeds_low=None,
+        filters=("high",),
+        nu_high_start=0.01,
+    )
     assert set(fit.nu) == {"high"} and fit.nu["high"] == pytest.approx(0.02, rel=1e-3)
 
 
@@ -65,6 +78,6 @@ def test_outlier_mask_is_the_3x3_median_rule():
     padded = np.pad(np.where(mask, lum, np.nan), 1, constant_values=np.nan)
     want = np.zeros_like(mask)
     for j, i in zip(*np.nonzero(mask)):
-        want[j, i] = abs(lum[j, i] - np.nanmedian(padded[j:j + 3, i:i + 3])) > limit
+        want[j, i] = abs(lum[j, i] - np.nanmedian(padded[j : j + 3, i : i + 3])) > limit
     np.testing.assert_array_equal(got, want)
     assert got[20, 25] and got[40, 30]

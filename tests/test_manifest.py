@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from clmatcap.cli import main
-from clmatcap.decompose import Settings
-from clmatcap.manifest import ManifestError, glob_regex, key_line, load_manifest, normalise
-from clmatcap.runner import InProcessExecutor, discover, plan_jobs, run_batch
+from clmatcap.batch.manifest import ManifestError, glob_regex, key_line, load_manifest, normalise
+from clmatcap.batch.runner import InProcessExecutor, discover, plan_jobs, run_batch
+from clmatcap.cli.main import main
+from clmatcap.decompose.pipeline import Settings
 
 REPO = Path(__file__).resolve().parent.parent
 MANIFESTS = REPO / "manifests"
@@ -66,8 +66,13 @@ def test_defaults_overrides_and_paths_relative_to_the_manifest(tmp_path):
 
     start = Settings(**m.defaults)
     gold, skip, note = m.settings_for(base / "lib" / "deep" / "er" / "gold_2.png", start)
-    assert gold == Settings(paraboloid_size=32, opening="reference", colorspace="srgb",
-                            disk=(30.0, 31.0, 29.5), rois_low=((1, 2, 30, 40),))
+    assert gold == Settings(
+        paraboloid_size=32,
+        opening="reference",
+        colorspace="srgb",
+        disk=(30.0, 31.0, 29.5),
+        rois_low=((1, 2, 30, 40),),
+    )
     assert (skip, note) == (False, None)
     silver, skip, note = m.settings_for(base / "lib" / "a" / "silver.png", start)
     assert (silver.colorspace, silver.paraboloid_size, silver.opening) == ("linear", 16, "reference")
@@ -82,15 +87,36 @@ def test_defaults_overrides_and_paths_relative_to_the_manifest(tmp_path):
 
 
 def test_globs_match_what_glob_matches(tmp_path):
-    names = ["a.png", "b.PNG", "c.exr", "sub/d.png", "sub/deeper/e.png", "sub/deeper/f.jpg", "s1/g.png",
-             "s2/h.png", "x[1].png"]
+    names = [
+        "a.png",
+        "b.PNG",
+        "c.exr",
+        "sub/d.png",
+        "sub/deeper/e.png",
+        "sub/deeper/f.jpg",
+        "s1/g.png",
+        "s2/h.png",
+        "x[1].png",
+    ]
     for n in names:
         write(tmp_path / n, "")
     every = [normalise(tmp_path / n) for n in names]
-    for pattern in ["*.png", "**/*.png", "sub/**", "sub/**/*.png", "s?/*.png", "s[12]/*.png", "s[!1]/*.png",
-                    "**/deeper/*", "*.exr", "sub/*.png"]:
+    for pattern in [
+        "*.png",
+        "**/*.png",
+        "sub/**",
+        "sub/**/*.png",
+        "s?/*.png",
+        "s[12]/*.png",
+        "s[!1]/*.png",
+        "**/deeper/*",
+        "*.exr",
+        "sub/*.png",
+    ]:
         full = normalise(tmp_path / pattern)
-        expected = {normalise(p) for p in glob.glob(str(tmp_path / pattern), recursive=True) if os.path.isfile(p)}
+        expected = {
+            normalise(p) for p in glob.glob(str(tmp_path / pattern), recursive=True) if os.path.isfile(p)
+        }
         got = {p for p in every if glob_regex(full).match(p)}
         assert got == expected, pattern
 
@@ -105,19 +131,25 @@ def test_key_line_finds_keys_per_table(tmp_path):
     assert key_line(text, "file", 2, "nothing") == 22  # falls back to the table's header
 
 
-@pytest.mark.parametrize("text, line, words", [
-    ('inputs = ["a"]\n[defaults]\nparaboloid_size = \n', 3, "invalid TOML"),
-    ('inputs = ["a"]\n[defaults]\nopening = "blocks"\nsize = 64\n', 4, "unknown key 'size'"),
-    ('inputs = ["a"]\n[defaults]\nparaboloid_size = "big"\n', 3, "paraboloid_size must be an integer"),
-    ('inputs = ["a"]\n[defaults]\nparaboloid_size = 4\n', 3, "within 8..8192"),
-    ('inputs = ["a"]\n\n[[file]]\npath = "a"\n\n[[file]]\npath = "b"\ncolorspace = "rec2020"\n', 8,
-     "[[file]] #2: colorspace must be one of"),
-    ('inputs = ["a"]\n[[file]]\npath = "a"\nrois_high = [[10, 10, 5, 20]]\n', 4, "is empty"),
-    ('inputs = ["a"]\n[[file]]\npath = "a"\ndisk = [1, 2]\n', 4, "disk must be [CX, CY, R]"),
-    ('inputs = ["a"]\n[[file]]\ncolorspace = "srgb"\n', 2, "needs a `path`"),
-    ('inputs = ["a"]\noutputs = "x"\n', 2, "unknown key 'outputs'"),
-    ('inputs = ["a"]\n[[file]]\npath = "a"\nskip = "yes"\n', 4, "skip must be true or false"),
-])
+@pytest.mark.parametrize(
+    "text, line, words",
+    [
+        ('inputs = ["a"]\n[defaults]\nparaboloid_size = \n', 3, "invalid TOML"),
+        ('inputs = ["a"]\n[defaults]\nopening = "blocks"\nsize = 64\n', 4, "unknown key 'size'"),
+        ('inputs = ["a"]\n[defaults]\nparaboloid_size = "big"\n', 3, "paraboloid_size must be an integer"),
+        ('inputs = ["a"]\n[defaults]\nparaboloid_size = 4\n', 3, "within 8..8192"),
+        (
+            'inputs = ["a"]\n\n[[file]]\npath = "a"\n\n[[file]]\npath = "b"\ncolorspace = "rec2020"\n',
+            8,
+            "[[file]] #2: colorspace must be one of",
+        ),
+        ('inputs = ["a"]\n[[file]]\npath = "a"\nrois_high = [[10, 10, 5, 20]]\n', 4, "is empty"),
+        ('inputs = ["a"]\n[[file]]\npath = "a"\ndisk = [1, 2]\n', 4, "disk must be [CX, CY, R]"),
+        ('inputs = ["a"]\n[[file]]\ncolorspace = "srgb"\n', 2, "needs a `path`"),
+        ('inputs = ["a"]\noutputs = "x"\n', 2, "unknown key 'outputs'"),
+        ('inputs = ["a"]\n[[file]]\npath = "a"\nskip = "yes"\n', 4, "skip must be true or false"),
+    ],
+)
 def test_bad_manifest_names_the_file_and_line(tmp_path, text, line, words):
     path = write(tmp_path / "bad.toml", text)
     with pytest.raises(ManifestError) as info:
@@ -138,22 +170,26 @@ def test_bad_manifest_on_the_command_line_is_a_usage_error(tmp_path):
     path = write(tmp_path / "bad.toml", 'inputs = ["a"]\n[defaults]\nopenning = "blocks"\n')
     result = CliRunner().invoke(main, ["convert", "--manifest", str(path)])
     assert result.exit_code == 2
-    assert result.stderr.strip() == (f"clmatcap: error: {path}:3: [defaults]: unknown key 'openning' "
-                                     "(expected one of: paraboloid_size, opening, colorspace, signal, signal_low, "
-                                     "signal_high, separate, disk, rois_low, rois_high, rim_band, working_space, "
-                                     "denoise, keep_layers)")
+    assert result.stderr.strip() == (
+        f"clmatcap: error: {path}:3: [defaults]: unknown key 'openning' "
+        "(expected one of: paraboloid_size, opening, colorspace, signal, signal_low, "
+        "signal_high, separate, disk, rois_low, rois_high, rim_band, working_space, "
+        "denoise, keep_layers)"
+    )
 
 
 def test_manifest_run_applies_defaults_overrides_and_globs(tmp_path):
     """A real conversion: globs pick the files, [defaults] and [[file]] reach the sidecars, skip is honoured."""
-    from clmatcap.bench import write_case
+    from clmatcap.validation.bench import write_case
 
     lib = tmp_path / "lib"
-    write_case("smooth", 64, lib / "a")                       # lib/a/smooth-64.exr
-    write_case("sharp-noisy-8-bit", 64, lib / "a" / "b")      # lib/a/b/sharp-noisy-8-bit-64.png
-    write_case("constant", 64, lib / "c")                     # lib/c/constant-64.exr (skipped)
+    write_case("smooth", 64, lib / "a")  # lib/a/smooth-64.exr
+    write_case("sharp-noisy-8-bit", 64, lib / "a" / "b")  # lib/a/b/sharp-noisy-8-bit-64.png
+    write_case("constant", 64, lib / "c")  # lib/c/constant-64.exr (skipped)
     write(lib / "a" / "notes.txt", "not an input")
-    manifest = write(tmp_path / "m" / "job.toml", """\
+    manifest = write(
+        tmp_path / "m" / "job.toml",
+        """\
 output = "../converted"
 inputs = ["../lib/**/*.exr", "../lib/a/b/*.png"]
 
@@ -169,10 +205,12 @@ rois_high = [[20, 10, 44, 30]]
 [[file]]
 path = "../lib/c/*"
 skip = true
-""")
+""",
+    )
     report_path = tmp_path / "report.json"
-    result = CliRunner().invoke(main, ["convert", "--manifest", str(manifest), "--jobs", "1",
-                                       "--report", str(report_path)])
+    result = CliRunner().invoke(
+        main, ["convert", "--manifest", str(manifest), "--jobs", "1", "--report", str(report_path)]
+    )
     assert result.exit_code == 0, result.output
     out = tmp_path / "converted"
     exr = json.loads((out / "a" / "smooth-64.json").read_text())
@@ -185,16 +223,23 @@ skip = true
     report = json.loads(report_path.read_text())
     assert report["manifest"] == str(manifest)
     status = {Path(f["source"]).name: (f["status"], f["reason"]) for f in report["files"]}
-    assert status == {"smooth-64.exr": ("converted", None), "sharp-noisy-8-bit-64.png": ("converted", None),
-                      "constant-64.exr": ("skipped", "skip = true in job.toml (line 13)")}
+    assert status == {
+        "smooth-64.exr": ("converted", None),
+        "sharp-noisy-8-bit-64.png": ("converted", None),
+        "constant-64.exr": ("skipped", "skip = true in job.toml (line 13)"),
+    }
 
     # An explicit option overrides the manifest's defaults, but not a file's own override.
-    result = CliRunner().invoke(main, ["convert", "--manifest", str(manifest), "--jobs", "1", "--size", "20",
-                                       "--json"])
+    result = CliRunner().invoke(
+        main, ["convert", "--manifest", str(manifest), "--jobs", "1", "--size", "20", "--json"]
+    )
     assert result.exit_code == 0, result.output
     files = {Path(f["source"]).name: f["status"] for f in json.loads(result.stdout)["files"]}
-    assert files == {"smooth-64.exr": "converted", "sharp-noisy-8-bit-64.png": "skipped",
-                     "constant-64.exr": "skipped"}
+    assert files == {
+        "smooth-64.exr": "converted",
+        "sharp-noisy-8-bit-64.png": "skipped",
+        "constant-64.exr": "skipped",
+    }
     assert json.loads((out / "a" / "smooth-64.json").read_text())["settings"]["paraboloid_size"] == 20
 
 
@@ -208,12 +253,21 @@ def test_shipped_manifests_load():
 
 def test_builtin_manifest_end_to_end(tmp_path):
     """The CI conversion job on the generated set: everything converts, and a rerun converts nothing."""
-    pytest.importorskip("clmatcap.samples")
-    from clmatcap.sidecar import schema
+    pytest.importorskip("clmatcap.validation.samples")
     import jsonschema
 
-    args = ["convert", "--manifest", str(MANIFESTS / "builtin.toml"), "-o", str(tmp_path / "out"),
-            "--size", "16", "--json"]
+    from clmatcap.format.sidecar import schema
+
+    args = [
+        "convert",
+        "--manifest",
+        str(MANIFESTS / "builtin.toml"),
+        "-o",
+        str(tmp_path / "out"),
+        "--size",
+        "16",
+        "--json",
+    ]
     first = CliRunner().invoke(main, args)
     assert first.exit_code == 0, first.output
     report = json.loads(first.stdout)
@@ -242,7 +296,12 @@ def test_realset_manifest_on_a_handful_of_real_files(tmp_path, real_matcaps):
     names = {s.path.name for s in sources}
     assert len(names) >= 40 and "index.json" not in names and "SOURCES.md" not in names
     assert not any("LICENSES" in s.path.parts for s in sources)
-    pick = {"blender53_metal_bronze.exr", "imp_basic_side.png", "polyscope_jade.jpg", "plasticity_ceramic_dark.png"}
+    pick = {
+        "blender53_metal_bronze.exr",
+        "imp_basic_side.png",
+        "polyscope_jade.jpg",
+        "plasticity_ceramic_dark.png",
+    }
     chosen = [s for s in sources if s.path.name in pick]
     assert len(chosen) == len(pick)
     base = Settings(**{**m.defaults, "paraboloid_size": 32})

@@ -9,7 +9,7 @@ import pytest
 
 from clmatcap.conventions import Disk, disk_normals, disk_uv
 from clmatcap.errors import InputError
-from clmatcap.mesh import axis_rotation, demo_mesh, load_mesh, rasterize_normals, uv_sphere, vertex_normals
+from clmatcap.io.mesh import axis_rotation, demo_mesh, load_mesh, rasterize_normals, uv_sphere, vertex_normals
 
 
 def box(lo=(-1, -1, -1), hi=(1, 1, 1)):
@@ -172,8 +172,12 @@ def test_knot_rasterises_with_self_occlusion():
         y = (size / 2 - j - 0.5) / scale + c[1]
         d = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p2[:, 0] - p0[:, 0]) * (p1[:, 1] - p0[:, 1])
         ok = np.abs(d) > 1e-15
-        w1 = ((x - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p2[:, 0] - p0[:, 0]) * (y - p0[:, 1])) / np.where(ok, d, 1)
-        w2 = ((p1[:, 0] - p0[:, 0]) * (y - p0[:, 1]) - (x - p0[:, 0]) * (p1[:, 1] - p0[:, 1])) / np.where(ok, d, 1)
+        w1 = ((x - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p2[:, 0] - p0[:, 0]) * (y - p0[:, 1])) / np.where(
+            ok, d, 1
+        )
+        w2 = ((p1[:, 0] - p0[:, 0]) * (y - p0[:, 1]) - (x - p0[:, 0]) * (p1[:, 1] - p0[:, 1])) / np.where(
+            ok, d, 1
+        )
         hit = ok & (w1 >= 0) & (w2 >= 0) & (w1 + w2 <= 1)
         assert mask[j, i] == hit.any()
         if hit.any():
@@ -250,7 +254,11 @@ def write_ply(path, v, polys, fmt):
     vrec["x"], vrec["y"], vrec["z"] = v.T
     chunks.append(vrec.tobytes())
     for p in polys:
-        chunks.append(np.array([len(p)], "u1").tobytes() + np.asarray(p, o + "i4").tobytes() + np.zeros(1, o + "i4").tobytes())
+        chunks.append(
+            np.array([len(p)], "u1").tobytes()
+            + np.asarray(p, o + "i4").tobytes()
+            + np.zeros(1, o + "i4").tobytes()
+        )
     chunks.append(np.array([0, 1], o + "i4").tobytes())
     path.write_bytes(b"".join(chunks))
 
@@ -332,20 +340,39 @@ def test_malformed_obj(tmp_path, text, match):
     "text, match",
     [
         ("ply\nformat ascii 2.0\nend_header\n", "line 2: unsupported PLY format"),
-        ("ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n", "line 4: unknown PLY type"),
-        ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
-         "no property 'z'"),
-        ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-         "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n",
-         "face 0: vertex index 5 out of range"),
-        ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-         "end_header\n0 0 0\n1 0 0\n", "line 10: file ends"),
-        ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
-         "end_header\n0 zero 0\n", "line 8: bad value"),
-        ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
-         "end_header\n0 0 0\n", "no faces"),
-        ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
-         "property float z\nend_header\n" + "\0" * 20, "truncated in the vertex element"),
+        (
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n",
+            "line 4: unknown PLY type",
+        ),
+        (
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
+            "no property 'z'",
+        ),
+        (
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+            "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n",
+            "face 0: vertex index 5 out of range",
+        ),
+        (
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+            "end_header\n0 0 0\n1 0 0\n",
+            "line 10: file ends",
+        ),
+        (
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+            "end_header\n0 zero 0\n",
+            "line 8: bad value",
+        ),
+        (
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+            "end_header\n0 0 0\n",
+            "no faces",
+        ),
+        (
+            "ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            "property float z\nend_header\n" + "\0" * 20,
+            "truncated in the vertex element",
+        ),
         ("ply\nformat ascii 1.0\nbogus line\nend_header\n", "line 3: unexpected header line"),
     ],
 )
@@ -385,7 +412,7 @@ def test_loaded_mesh_rasterises_like_the_original(tmp_path):
 
 def test_chunking_does_not_change_the_result(monkeypatch):
     # Tiny budgets force many chunks and split the big triangles into row bands.
-    import clmatcap.mesh as mesh
+    import clmatcap.io.mesh as mesh
 
     v, f = demo_mesh("knot")
     v = np.concatenate([v, box(lo=(-1, -1, -0.9), hi=(1, 1, -0.8))[0]])  # big faces behind the knot

@@ -8,9 +8,9 @@ import pytest
 
 from clmatcap.conventions import Disk, disk_normals
 from clmatcap.errors import InputError
-from clmatcap.images import write_exr
-from clmatcap.mesh import rasterize_normals, uv_sphere
-from clmatcap.normalmap import encode_normal_map, read_normal_map
+from clmatcap.io.images import write_exr
+from clmatcap.io.mesh import rasterize_normals, uv_sphere
+from clmatcap.io.normalmap import encode_normal_map, read_normal_map
 
 SIZE = 48
 

@@ -1,4 +1,4 @@
-"""Spherical mapping (clmatcap.paraboloid, paper §4.2): the unwarp kernel against its numpy
+"""Spherical mapping (clmatcap.decompose.paraboloid, paper §4.2): the unwarp kernel against its numpy
 reference, the dual paraboloid conventions (a known direction lands on a known texel and back),
 and the blind spot's extent for µ = 0 and µ = 1."""
 
@@ -12,14 +12,14 @@ from scipy.ndimage import map_coordinates
 
 from clmatcap import conventions
 from clmatcap.conventions import Disk
-from clmatcap.paraboloid import blind_spot_zmin, unwarp_reference, unwarp_to_paraboloid
+from clmatcap.decompose.paraboloid import blind_spot_zmin, unwarp_reference, unwarp_to_paraboloid
 
 #: Kernel (float32, polynomial atan/sin/cos) against the float64 reference, on values in [0, 2].
 KERNEL_TOL = 2e-5
 
 DISKS = {
     "inscribed64": Disk.inscribed(64, 64),
-    "margin80x70": Disk(41.3, 33.7, 30.2, 80, 70),      # off-centre, fractional, with a margin
+    "margin80x70": Disk(41.3, 33.7, 30.2, 80, 70),  # off-centre, fractional, with a margin
     "inscribed-odd45": Disk.inscribed(45, 45),
 }
 
@@ -29,11 +29,14 @@ def component_for(disk: Disk, seed: int = 0) -> np.ndarray:
     n, _ = conventions.disk_normals(disk)
     theta, phi = conventions.theta_phi(n)
     rng = np.random.default_rng(seed)
-    img = np.stack([
-        0.6 + 0.4 * n[..., 0],
-        0.5 + 0.4 * np.cos(7 * phi) * np.sin(theta),
-        np.exp(-((n[..., 0] - 0.3) ** 2 + (n[..., 1] - 0.4) ** 2) / 0.02),
-    ], axis=-1)
+    img = np.stack(
+        [
+            0.6 + 0.4 * n[..., 0],
+            0.5 + 0.4 * np.cos(7 * phi) * np.sin(theta),
+            np.exp(-((n[..., 0] - 0.3) ** 2 + (n[..., 1] - 0.4) ** 2) / 0.02),
+        ],
+        axis=-1,
+    )
     img += 0.2 * rng.random(img.shape)
     return img.astype(np.float32)
 
@@ -72,14 +75,15 @@ def test_outside_disk_takes_no_part(ctx):
 
 # --- conventions: known directions, known texels --------------------------------------------
 
+
 @pytest.mark.parametrize("size", [32, 33, 400])
 def test_known_directions_land_on_known_texels(size):
     cases = {
-        (0.0, 0.0, 1.0): (size / 2, size / 2),          # the view direction: centre of the front half
-        (1.0, 0.0, 0.0): (size, size / 2),              # right edge of the front half, mid height
-        (-1.0, 0.0, 0.0): (0.0, size / 2),              # left edge of the front half
-        (0.0, 1.0, 0.0): (size / 2, 0.0),               # top edge of the front half (+y up)
-        (0.0, 0.0, -1.0): (1.5 * size, size / 2),       # centre of the back half
+        (0.0, 0.0, 1.0): (size / 2, size / 2),  # the view direction: centre of the front half
+        (1.0, 0.0, 0.0): (size, size / 2),  # right edge of the front half, mid height
+        (-1.0, 0.0, 0.0): (0.0, size / 2),  # left edge of the front half
+        (0.0, 1.0, 0.0): (size / 2, 0.0),  # top edge of the front half (+y up)
+        (0.0, 0.0, -1.0): (1.5 * size, size / 2),  # centre of the back half
         (0.0, -0.6, -0.8): (1.5 * size, size / 2 * (1 + 0.6 / 1.8)),
     }
     for d, want in cases.items():
@@ -88,14 +92,15 @@ def test_known_directions_land_on_known_texels(size):
 
 
 def test_centre_texels_hold_the_poles():
-    size = 33                                          # odd: a texel centre sits on each pole
+    size = 33  # odd: a texel centre sits on each pole
     omega = conventions.paraboloid_directions(size)
     np.testing.assert_allclose(omega[16, 16], [0, 0, 1], atol=1e-15)
     np.testing.assert_allclose(omega[16, size + 16], [0, 0, -1], atol=1e-15)
     # Right edge of the front half at mid height: s = 1 - 1/S, t = 0, almost +x.
     s = 1 - 1 / size
-    np.testing.assert_allclose(omega[16, size - 1], [2 * s / (1 + s * s), 0, (1 - s * s) / (1 + s * s)],
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        omega[16, size - 1], [2 * s / (1 + s * s), 0, (1 - s * s) / (1 + s * s)], atol=1e-15
+    )
 
 
 @pytest.mark.parametrize("size", [16, 33])
@@ -103,11 +108,11 @@ def test_texel_direction_texel_round_trip(size):
     omega = conventions.paraboloid_directions(size)
     np.testing.assert_allclose(np.linalg.norm(omega, axis=-1), 1.0, atol=1e-14)
     px, py = conventions.direction_to_paraboloid(omega, size)
-    j, i = np.mgrid[0:size, 0:2 * size]
+    j, i = np.mgrid[0:size, 0 : 2 * size]
     k = (np.arange(size) + 0.5) / size * 2 - 1
-    q = (k[None, :] ** 2 + k[:, None] ** 2)
+    q = k[None, :] ** 2 + k[:, None] ** 2
     q = np.concatenate([q, q], axis=1)
-    disc = q < 1                                      # the guard band maps to the other half
+    disc = q < 1  # the guard band maps to the other half
     np.testing.assert_allclose(px[disc], i[disc] + 0.5, atol=1e-9)
     np.testing.assert_allclose(py[disc], j[disc] + 0.5, atol=1e-9)
     guard = ~disc
@@ -148,7 +153,7 @@ def test_kernel_texel_holds_its_direction(ctx, mu):
     d = rng.normal(size=(400, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     theta = np.arccos(d[:, 2])
-    d = d[theta < 0.8 * (1 + mu) * np.pi / 2]       # seen, and pixels away from the rim
+    d = d[theta < 0.8 * (1 + mu) * np.pi / 2]  # seen, and pixels away from the rim
     px, py = conventions.direction_to_paraboloid(d, size)
     i, j = np.floor(px).astype(int), np.floor(py).astype(int)
     assert known[j, i].all()
@@ -163,6 +168,7 @@ def test_kernel_texel_holds_its_direction(ctx, mu):
 
 # --- the blind spot -------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("disk_name", sorted(DISKS))
 def test_mu0_front_is_the_matcap_resampled_at_the_normal(ctx, disk_name):
     disk, size = DISKS[disk_name], 40
@@ -175,8 +181,13 @@ def test_mu0_front_is_the_matcap_resampled_at_the_normal(ctx, disk_name):
     front = omega[:, :size]
     x, y = conventions.normal_to_pixel(front, disk)
     coords = [y.ravel() - 0.5, x.ravel() - 0.5]
-    want = np.stack([map_coordinates(comp[..., c].astype(np.float64), coords, order=1).reshape(x.shape)
-                     for c in range(3)], axis=-1)
+    want = np.stack(
+        [
+            map_coordinates(comp[..., c].astype(np.float64), coords, order=1).reshape(x.shape)
+            for c in range(3)
+        ],
+        axis=-1,
+    )
     inside = conventions.disk_mask(disk)
     i0, j0 = np.floor(x - 0.5).astype(int), np.floor(y - 0.5).astype(int)
     ok = (front[..., 2] >= 0) & (i0 >= 0) & (j0 >= 0) & (i0 + 1 < disk.width) & (j0 + 1 < disk.height)
@@ -204,8 +215,8 @@ def test_blind_spot_is_the_unseen_cap(ctx, mu):
     _, known = unwarp_to_paraboloid(ctx, component_for(disk), disk, mu=mu, size=size)
     omega = conventions.paraboloid_directions(size)
     _, seen = conventions.unwarp(omega, mu)
-    assert (~known >= ~seen).all()                      # every unseen direction is unknown
-    assert not (~known)[:, :size][omega[:, :size, 2] >= 0].any()   # the front hemisphere is all known
+    assert (~known >= ~seen).all()  # every unseen direction is unknown
+    assert not (~known)[:, :size][omega[:, :size, 2] >= 0].any()  # the front hemisphere is all known
     assert blind_spot_zmin(mu) == pytest.approx(np.cos((1 + mu) * np.pi / 2), abs=1e-15)
     # The blind spot shrinks with µ (paper §4.2: the smaller the slope, the wider the blind spot).
     if mu > 0:
@@ -214,6 +225,7 @@ def test_blind_spot_is_the_unseen_cap(ctx, mu):
 
 
 # --- bad input ------------------------------------------------------------------------------
+
 
 def test_bad_input(ctx):
     disk = Disk.inscribed(32, 32)

@@ -1,6 +1,6 @@
 """What real files carry: known filters through 16-bit, 8-bit and JPEG files, and damaged copies.
 
-Forward-model MatCaps (:mod:`clmatcap.groundtruth`: lights filtered by a
+Forward-model MatCaps (:mod:`clmatcap.validation.groundtruth`: lights filtered by a
 diffuse lobe of ν 0.5-0.8 and a specular lobe of ν 0.003-0.2, one to three
 lights) are written as real files and decomposed through ``read_matcap``.
 The targets are those of the issue on real MatCaps:
@@ -17,19 +17,22 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from clmatcap.appearance import Appearance, rotation_matrix
 from clmatcap.conventions import Disk, disk_mask, disk_uv, luminance, mu_of_nu
-from clmatcap.decompose import Settings, decompose, matcap_from_array
-from clmatcap.groundtruth import SGLight, Scene, _unit, inner_disk, psnr_srgb, render_scene
-from clmatcap.images import srgb_encode
-from clmatcap.render import render_sphere
-from clmatcap.separate import separate
+from clmatcap.decompose.pipeline import Settings, decompose, matcap_from_array
+from clmatcap.decompose.separate import separate
+from clmatcap.edit.appearance import Appearance, rotation_matrix
+from clmatcap.edit.render import render_sphere
+from clmatcap.io.images import srgb_encode
+from clmatcap.validation.groundtruth import Scene, SGLight, _unit, inner_disk, psnr_srgb, render_scene
 
 SIZE = 160
 ONE = (SGLight(_unit((-0.4, 0.5, 0.77)), 1.0),)
 TWO = (SGLight(_unit((0.5, 0.6, 0.62)), 1.0), SGLight(_unit((-0.7, -0.3, 0.6)), 0.5, (0.9, 0.9, 1.0)))
-THREE = (SGLight(_unit((-0.5, 0.6, 0.62)), 1.0), SGLight(_unit((0.75, -0.25, 0.45)), 0.3, (0.8, 0.9, 1.0)),
-         SGLight(_unit((0.3, 0.5, -0.3)), 0.4, (1.0, 0.95, 0.85)))
+THREE = (
+    SGLight(_unit((-0.5, 0.6, 0.62)), 1.0),
+    SGLight(_unit((0.75, -0.25, 0.45)), 0.3, (0.8, 0.9, 1.0)),
+    SGLight(_unit((0.3, 0.5, -0.3)), 0.4, (1.0, 0.95, 0.85)),
+)
 SCENES = (
     Scene("one light, sharp", ONE, (0.5, 0.2, 0.1), 0.55, (0.4, 0.4, 0.4), 0.003),
     Scene("two lights, glossy", TWO, (0.1, 0.3, 0.5), 0.6, (0.5, 0.5, 0.5), 0.01),
@@ -86,8 +89,12 @@ def dead_pixels(image: np.ndarray, disk, count: int = 6, seed: int = 0) -> np.nd
 def rotated_psnr(ctx, dec, scene: Scene, degrees: float = 60.0) -> float:
     q = rotation_matrix("y", degrees)
     truth = scene_image(scene, q)
-    ours = render_sphere(ctx, Appearance.from_decomposition(dec), SIZE,
-                         edits=[{"op": "rotate", "axis": "y", "degrees": degrees, "component": "both"}])
+    ours = render_sphere(
+        ctx,
+        Appearance.from_decomposition(dec),
+        SIZE,
+        edits=[{"op": "rotate", "axis": "y", "degrees": degrees, "component": "both"}],
+    )
     return psnr_srgb(ours, truth, inner_disk(Disk.inscribed(SIZE, SIZE)))
 
 
@@ -109,7 +116,10 @@ def clean(ctx):
     out = {}
     for scene in SCENES:
         dec = decompose(ctx, matcap_from_array(scene_image(scene)))
-        out[scene.name] = (float(luminance(np.asarray(dec.low.estimate.base_color))), rotated_psnr(ctx, dec, scene))
+        out[scene.name] = (
+            float(luminance(np.asarray(dec.low.estimate.base_color))),
+            rotated_psnr(ctx, dec, scene),
+        )
     return out
 
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from clmatcap.cli import main
+from clmatcap.cli.main import main
 from clmatcap.conventions import disk_mask
-from clmatcap.images import read_exr, read_matcap
-from clmatcap.separate import separate
-from clmatcap.sidecar import report_schema, schema
+from clmatcap.decompose.separate import separate
+from clmatcap.format.sidecar import report_schema, schema
+from clmatcap.io.images import read_exr, read_matcap
 
 pytestmark = pytest.mark.realset
 
@@ -28,8 +28,11 @@ IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".exr", ".hdr", ".tif", ".tiff"}
 def converted(real_matcaps, tmp_path_factory):
     out = tmp_path_factory.mktemp("real")
     report = out / "report.json"
-    result = CliRunner().invoke(main, ["-q", "convert", str(real_matcaps), "-o", str(out), "--jobs", "2",
-                                       "--report", str(report)], catch_exceptions=False)
+    result = CliRunner().invoke(
+        main,
+        ["-q", "convert", str(real_matcaps), "-o", str(out), "--jobs", "2", "--report", str(report)],
+        catch_exceptions=False,
+    )
     return out, result, json.loads(report.read_text())
 
 
@@ -59,7 +62,9 @@ def test_every_real_matcap_converts(real_matcaps, converted):
 
 def test_blender_layers_are_taken_as_the_components(real_matcaps, converted):
     out, _, _ = converted
-    layered = [p for p in sorted(real_matcaps.glob("blender53_*.exr")) if p.stem != "blender53_check_normal_plus_y"]
+    layered = [
+        p for p in sorted(real_matcaps.glob("blender53_*.exr")) if p.stem != "blender53_check_normal_plus_y"
+    ]
     assert len(layered) == 14
     for path in layered:
         sidecar = json.loads((out / f"{path.stem}.json").read_text())
@@ -105,18 +110,23 @@ def test_bake_envmap_and_report_work_on_every_real_matcap(ctx, converted, tmp_pa
     """Issue 5 on the whole sample set: a rotated PNG bake, a Blender EXR, a lat-long map, the report."""
     import OpenImageIO as oiio
 
-    from clmatcap.appearance import Appearance
-    from clmatcap.bake import bake
-    from clmatcap.envmap import envmap
-    from clmatcap.report_html import write_html_report
+    from clmatcap.edit.appearance import Appearance
+    from clmatcap.export.bake import bake
+    from clmatcap.export.envmap import envmap
+    from clmatcap.export.report import write_html_report
 
     out, _, _ = converted
     sidecars = [p for p in sorted(out.glob("*.json")) if p.name != "report.json"]
     assert len(sidecars) == 46
     for sidecar in sidecars:
         app = Appearance.load(sidecar)
-        png = bake(ctx, app, tmp_path / f"{sidecar.stem}.png", size=96, edits=[{"op": "rotate", "axis": "y",
-                                                                                  "degrees": 60}])
+        png = bake(
+            ctx,
+            app,
+            tmp_path / f"{sidecar.stem}.png",
+            size=96,
+            edits=[{"op": "rotate", "axis": "y", "degrees": 60}],
+        )
         spec = oiio.ImageInput.open(str(png))
         assert spec is not None and spec.spec().nchannels == 4 and spec.spec().width == 96
         spec.close()
@@ -135,8 +145,14 @@ def test_bake_envmap_and_report_work_on_every_real_matcap(ctx, converted, tmp_pa
 
 #: The sample files whose base is plainly not black, yet whose low component the
 #: paper's literal opening empties (dark rims, outlines, black margins, specks).
-NON_BLACK_BASES = ("plasticity_toon", "plasticity_ceramic_dark", "wf_lcap_rubber_gloss_08",
-                   "wf_lcap_rubber_gloss_12", "wf_lcap_shaded_skin_tan_v2_typeA", "wf_mcap_shaded_skin_tan_v2_typeA")
+NON_BLACK_BASES = (
+    "plasticity_toon",
+    "plasticity_ceramic_dark",
+    "wf_lcap_rubber_gloss_08",
+    "wf_lcap_rubber_gloss_12",
+    "wf_lcap_shaded_skin_tan_v2_typeA",
+    "wf_mcap_shaded_skin_tan_v2_typeA",
+)
 
 
 def test_no_plainly_non_black_base_loses_its_low_component(converted):
@@ -153,7 +169,10 @@ def test_no_plainly_non_black_base_loses_its_low_component(converted):
         sidecar = json.loads(path.read_text())
         if max(sidecar["components"]["low"]["base_color"]) <= 1e-6:
             codes = [r["code"] for r in sidecar["quality"]["reasons"]]
-            assert "low:black_base" in codes or sidecar["quality"]["verdict"] == "degenerate", (path.name, codes)
+            assert "low:black_base" in codes or sidecar["quality"]["verdict"] == "degenerate", (
+                path.name,
+                codes,
+            )
 
 
 def test_every_suspect_or_degenerate_result_is_counted(converted):
@@ -174,9 +193,9 @@ def test_identity_renders_reproduce_the_real_matcaps(ctx, real_matcaps, converte
     Two files stay below 40 dB, as on the paper's literal opening: the overlay of
     vertical stripes (not a lit sphere) and the glass-like rubber gloss 04.
     """
-    from clmatcap.appearance import Appearance
-    from clmatcap.groundtruth import inner_disk, psnr_srgb
-    from clmatcap.render import render_sphere
+    from clmatcap.edit.appearance import Appearance
+    from clmatcap.edit.render import render_sphere
+    from clmatcap.validation.groundtruth import inner_disk, psnr_srgb
 
     out, _, _ = converted
     known_low = {"plasticity_reflection_check_vertical": 18.0, "wf_lcap_rubber_gloss_04": 29.0}

@@ -7,14 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from clmatcap.appearance import Appearance, Layer, lookup_reference, rotation_matrix
-from clmatcap.cli import main
+from clmatcap.cli.main import main
 from clmatcap.conventions import Disk, paraboloid_directions
-from clmatcap.decompose import decompose, matcap_from_array, write_outputs
-from clmatcap.groundtruth import inner_disk, psnr_srgb
-from clmatcap.images import read_exr, read_matcap
-from clmatcap.render import render_normals, render_reference, render_sphere, sphere_normals
-from clmatcap.synth import demo_matcap
+from clmatcap.decompose.pipeline import decompose, matcap_from_array, write_outputs
+from clmatcap.edit.appearance import Appearance, Layer, lookup_reference, rotation_matrix
+from clmatcap.edit.render import render_normals, render_reference, render_sphere, sphere_normals
+from clmatcap.io.images import read_exr, read_matcap
+from clmatcap.validation.groundtruth import inner_disk, psnr_srgb
+from clmatcap.validation.synth import demo_matcap
 
 
 def smooth_field(d: np.ndarray) -> np.ndarray:
@@ -31,12 +31,25 @@ def field_layer(name: str, size: int, **kw) -> Layer:
 
 def random_appearance(seed: int, size: int = 32) -> Appearance:
     rng = np.random.default_rng(seed)
-    low = Layer("low", rng.uniform(0, 1, (size, 2 * size, 3)).astype(np.float32), (0.6, 0.2, 0.1), 0.5, 0.4,
-                rotation=rotation_matrix([0.3, 1.0, 0.2], 37.0), intensity=0.8,
-                silhouette={"theta0": 0.6, "m1": 0.5, "alpha1": 0.7},
-                textures=[rng.uniform(0.5, 1.0, (20, 24, 3)).astype(np.float32)])
-    high = Layer("high", rng.uniform(0, 2, (size + 8, 2 * size + 16, 3)).astype(np.float32), (0.5, 0.5, 0.4),
-                 0.01, 0.99, rotation=rotation_matrix("x", -70.0))
+    low = Layer(
+        "low",
+        rng.uniform(0, 1, (size, 2 * size, 3)).astype(np.float32),
+        (0.6, 0.2, 0.1),
+        0.5,
+        0.4,
+        rotation=rotation_matrix([0.3, 1.0, 0.2], 37.0),
+        intensity=0.8,
+        silhouette={"theta0": 0.6, "m1": 0.5, "alpha1": 0.7},
+        textures=[rng.uniform(0.5, 1.0, (20, 24, 3)).astype(np.float32)],
+    )
+    high = Layer(
+        "high",
+        rng.uniform(0, 2, (size + 8, 2 * size + 16, 3)).astype(np.float32),
+        (0.5, 0.5, 0.4),
+        0.01,
+        0.99,
+        rotation=rotation_matrix("x", -70.0),
+    )
     return Appearance(low=low, high=high)
 
 
@@ -78,8 +91,9 @@ def test_lookup_is_seamless_across_the_front_back_border(ctx):
     pmap = smooth_field(paraboloid_directions(size))
     phi = np.linspace(-np.pi, np.pi, 97)
     for eps in (1e-4, 1e-2):
-        front = np.stack([np.cos(phi) * np.sqrt(1 - eps ** 2), np.sin(phi) * np.sqrt(1 - eps ** 2),
-                          np.full_like(phi, eps)], -1)
+        front = np.stack(
+            [np.cos(phi) * np.sqrt(1 - eps**2), np.sin(phi) * np.sqrt(1 - eps**2), np.full_like(phi, eps)], -1
+        )
         back = front * np.array([1.0, 1.0, -1.0])
         a, b = lookup_reference(pmap, front), lookup_reference(pmap, back)
         # continuity: the jump across the seam is of the order of the field's change over 2 eps
@@ -118,8 +132,9 @@ def test_sphere_reproduces_the_demo_input(ctx, tmp_path, size, record_property):
 
 
 @pytest.mark.realset
-@pytest.mark.parametrize("name", ["blender53_basic_side.exr", "imp_basic_2.png",
-                                  "wf_mcap_shaded_gloss_with_rim.png"])
+@pytest.mark.parametrize(
+    "name", ["blender53_basic_side.exr", "imp_basic_2.png", "wf_mcap_shaded_gloss_with_rim.png"]
+)
 def test_sphere_reproduces_real_inputs(ctx, tmp_path, real_matcaps, name, record_property):
     dec = decompose(ctx, read_matcap(real_matcaps / name))
     write_outputs(dec, tmp_path, "m")
@@ -155,8 +170,20 @@ def test_cli_render_sphere_png_and_exr(ctx, demo_sidecar, tmp_path):
     disk = Disk.inscribed(96, 96)
     assert psnr_srgb(image, rgb, inner_disk(disk)) > 40
     with pytest.raises(SystemExit) as ex:
-        main(["render", str(sidecar), "-o", str(tmp_path / "b.png"), "--size", "64", "--rotate", "y=90",
-              "--rotate", "y=-90"])
+        main(
+            [
+                "render",
+                str(sidecar),
+                "-o",
+                str(tmp_path / "b.png"),
+                "--size",
+                "64",
+                "--rotate",
+                "y=90",
+                "--rotate",
+                "y=-90",
+            ]
+        )
     assert ex.value.code == 0
     png = read_matcap(tmp_path / "b.png")
     assert png.rgb.shape == (64, 64, 3) and png.alpha is not None
@@ -171,8 +198,22 @@ def test_cli_render_edits_mesh_and_errors(ctx, demo_sidecar, tmp_path, capsys):
     edits = tmp_path / "e.json"
     edits.write_text(json.dumps([{"op": "color", "component": "low", "hue": 120}]))
     with pytest.raises(SystemExit) as ex:
-        main(["render", str(sidecar), "-o", str(tmp_path / "m.png"), "--mesh", "demo:blob", "--size", "64",
-              "--edit", str(edits), "--save-as", str(tmp_path / "out" / "ed.json")])
+        main(
+            [
+                "render",
+                str(sidecar),
+                "-o",
+                str(tmp_path / "m.png"),
+                "--mesh",
+                "demo:blob",
+                "--size",
+                "64",
+                "--edit",
+                str(edits),
+                "--save-as",
+                str(tmp_path / "out" / "ed.json"),
+            ]
+        )
     assert ex.value.code == 0
     saved = Appearance.load(tmp_path / "out" / "ed.json")
     original = Appearance.load(sidecar)

@@ -13,12 +13,12 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from clmatcap.appearance import Appearance, Layer
-from clmatcap.cli import main
+from clmatcap.cli.main import main
 from clmatcap.conventions import paraboloid_directions
-from clmatcap.images import srgb_encode, write_image
-from clmatcap.render import render_sphere
-from clmatcap.report_html import find_files, write_html_report
+from clmatcap.edit.appearance import Appearance, Layer
+from clmatcap.edit.render import render_sphere
+from clmatcap.export.report import find_files, write_html_report
+from clmatcap.io.images import srgb_encode, write_image
 
 THUMB = 64
 
@@ -38,16 +38,41 @@ def make_library(root, count=3):
         write_image(src, np.full((40, 40, 3), 0.2 + 0.2 * k, np.float32))
         low = Layer("low", lobe_map(16, [-0.4, 0.6, 0.7], 0.5, 0.1), (0.6, 0.3, 0.2), 0.1 * (count - k), 0.7)
         high = Layer("high", lobe_map(16, [0.6, 0.2, 0.77], 0.02, 0.0), (0.5, 0.5, 0.5), 0.01, 0.99)
-        app = Appearance(low=low, high=high, sidecar={
-            "source": {"path": str(src), "sha256": "0" * 64, "width": 40, "height": 40, "colorspace": "srgb"},
-            "disk": {"cx": 20.0, "cy": 20.0, "r": 20.0, "origin": "inscribed"},
-            "components": {"low": {"rois": [[4, 5, 9, 10]], "warnings": ["widest_window"]},
-                           "high": {"rois": [[25, 12, 30, 17]]}}})
+        app = Appearance(
+            low=low,
+            high=high,
+            sidecar={
+                "source": {
+                    "path": str(src),
+                    "sha256": "0" * 64,
+                    "width": 40,
+                    "height": 40,
+                    "colorspace": "srgb",
+                },
+                "disk": {"cx": 20.0, "cy": 20.0, "r": 20.0, "origin": "inscribed"},
+                "components": {
+                    "low": {"rois": [[4, 5, 9, 10]], "warnings": ["widest_window"]},
+                    "high": {"rois": [[25, 12, 30, 17]]},
+                },
+            },
+        )
         app.save(folder, f"m{k}")
     (out / "notes.json").write_text(json.dumps({"hello": 1}))
-    (out / "run.json").write_text(json.dumps({"schema": "clmatcap.report/1", "files": [
-        {"source": "lib/broken.png", "status": "failed", "reason": "cannot read image: Not a PNG file"},
-        {"source": "lib/ok.png", "status": "converted", "reason": None}]}))
+    (out / "run.json").write_text(
+        json.dumps(
+            {
+                "schema": "clmatcap.report/1",
+                "files": [
+                    {
+                        "source": "lib/broken.png",
+                        "status": "failed",
+                        "reason": "cannot read image: Not a PNG file",
+                    },
+                    {"source": "lib/ok.png", "status": "converted", "reason": None},
+                ],
+            }
+        )
+    )
     return out
 
 
@@ -110,7 +135,9 @@ def test_report_cli(tmp_path):
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium)")
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="headless Chromium is not installed (apt-get install -y chromium)"
+)
 def test_page_in_headless_chromium(ctx, tmp_path):
     """The page in a real browser: every image decodes, no errors, the ν and the verdict sorts work."""
     out = make_library(tmp_path, count=3)
@@ -120,10 +147,21 @@ def test_page_in_headless_chromium(ctx, tmp_path):
         (out / f"{stem}.json").write_text(json.dumps(data))
     page = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB)
     profile = tmp_path / "profile"
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-extensions",
-           f"--user-data-dir={profile}", "--virtual-time-budget=10000", "--dump-dom",
-           page.resolve().as_uri() + "#selftest"]
+    cmd = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        "--disable-extensions",
+        f"--user-data-dir={profile}",
+        "--virtual-time-budget=10000",
+        "--dump-dom",
+        page.resolve().as_uri() + "#selftest",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
     match = re.search(r'<pre id="selftest-result" data-done="1">([^<]*)</pre>', done.stdout)
     assert match, f"no self-test result; stderr: {done.stderr[-2000:]}"
@@ -143,8 +181,22 @@ def test_convert_writes_the_html_report(tmp_path):
     lib = tmp_path / "lib"
     lib.mkdir()
     (lib / "broken.png").write_bytes(b"not a png")
-    result = CliRunner().invoke(main, ["convert", "-o", str(tmp_path / "out"), "-j", "1", "--size", "32",
-                                       "--report-html", str(tmp_path / "r.html"), "-q", str(lib)])
+    result = CliRunner().invoke(
+        main,
+        [
+            "convert",
+            "-o",
+            str(tmp_path / "out"),
+            "-j",
+            "1",
+            "--size",
+            "32",
+            "--report-html",
+            str(tmp_path / "r.html"),
+            "-q",
+            str(lib),
+        ],
+    )
     assert result.exit_code == 1  # the broken file failed, the page is written all the same
     text = (tmp_path / "r.html").read_text()
     assert "broken.png" in text and "Failures (1)" in text and text.count("<tr data-name=") == 0
@@ -172,56 +224,88 @@ def test_hostile_sidecar_and_run_report_are_escaped(ctx, tmp_path):
     out = make_library(tmp_path, count=1)
     sidecar = json.loads((out / "m0.json").read_text())
     sidecar["source"].update(path=SCRIPT, width=ATTRIBUTE, height=SCRIPT)
-    sidecar["disk"].update(cx=SCRIPT, cy=ATTRIBUTE, r=float("nan"))     # nothing here is a finite number
+    sidecar["disk"].update(cx=SCRIPT, cy=ATTRIBUTE, r=float("nan"))  # nothing here is a finite number
     sidecar["device"] = SCRIPT
     sidecar["warnings"] = [SCRIPT, ATTRIBUTE]
     sidecar["timings_s"] = {"total": SCRIPT}
     low = sidecar["components"]["low"]
     low["rois"] = [[SCRIPT, 1, 2, 3], [1, 2, ATTRIBUTE, 4], "nope", [1, 2, 3, float("inf")]]
     low["warnings"] = [SCRIPT]
-    sidecar["components"]["high"]["base_color"] = [50.0, 0.5, 0.5]        # finite, out of range: still a row
+    sidecar["components"]["high"]["base_color"] = [50.0, 0.5, 0.5]  # finite, out of range: still a row
     sidecar["quality"] = {"verdict": SCRIPT, "reasons": [{"code": SCRIPT, "hint": ATTRIBUTE}]}
-    (out / "m0.json").write_text(json.dumps(sidecar))              # NaN as JSON's NaN, as Python reads it
+    (out / "m0.json").write_text(json.dumps(sidecar))  # NaN as JSON's NaN, as Python reads it
     # A hostile file name, and a base colour that does not even load: listed as a failure.
     low["base_color"] = [SCRIPT, 0.5, 0.5]
     (out / 'x"><img src=x onerror=alert(1)>.json').write_text(json.dumps(sidecar))
-    (out / "run.json").write_text(json.dumps({"schema": "clmatcap.report/1", "device": SCRIPT, "files": [
-        {"source": SCRIPT, "status": "failed", "reason": ATTRIBUTE}, "not an entry",
-        {"source": ATTRIBUTE, "status": "not_started", "reason": SCRIPT}]}))
+    (out / "run.json").write_text(
+        json.dumps(
+            {
+                "schema": "clmatcap.report/1",
+                "device": SCRIPT,
+                "files": [
+                    {"source": SCRIPT, "status": "failed", "reason": ATTRIBUTE},
+                    "not an entry",
+                    {"source": ATTRIBUTE, "status": "not_started", "reason": SCRIPT},
+                ],
+            }
+        )
+    )
 
     text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB).read_text()
     tags = _Tags(text).tags
-    assert [t for t, _ in tags].count("script") == 2                 # the page's own two, nothing injected
+    assert [t for t, _ in tags].count("script") == 2  # the page's own two, nothing injected
     assert not [(t, a) for t, a in tags for name in a if name.startswith("on")]
     assert not [a for t, a in tags if t == "img" and a.get("src") == "x"]
-    assert "<script>alert" not in text and 'onload="' not in text and "onerror=alert" not in text.replace(
-        "onerror=alert(1)&gt;", "")
-    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text           # shown, escaped
-    assert 'class="disk"' not in text                               # no number, no circle
+    assert (
+        "<script>alert" not in text
+        and 'onload="' not in text
+        and "onerror=alert" not in text.replace("onerror=alert(1)&gt;", "")
+    )
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text  # shown, escaped
+    assert 'class="disk"' not in text  # no number, no circle
     assert text.count('class="roi-low"') == 0 and text.count("<tr data-name=") == 1
     # the SVG's numbers are numbers
     for t, a in tags:
         if t in ("circle", "rect"):
-            assert all(np.isfinite(float(a[k])) for k in ("x", "y", "width", "height", "cx", "cy", "r") if k in a)
+            assert all(
+                np.isfinite(float(a[k])) for k in ("x", "y", "width", "height", "cx", "cy", "r") if k in a
+            )
     assert "Failures (3)" in text and "base_color must be a list of 3 numbers" in text
-    assert '<span class="badge suspect">suspect</span>' in text      # an unknown verdict is not shown as ok
+    assert '<span class="badge suspect">suspect</span>' in text  # an unknown verdict is not shown as ok
 
 
 def test_svg_overlay_takes_finite_numbers_only():
     """The disk and ROI overlay (drawn when the input thumbnail exists) with hostile and with good numbers."""
     from pathlib import Path
 
-    from clmatcap.report_html import Row, render_page
+    from clmatcap.export.report import Row, render_page
 
-    data = {"source": {"path": SCRIPT, "width": 40, "height": 40},
-            "disk": {"cx": SCRIPT, "cy": ATTRIBUTE, "r": 20.0},
-            "components": {"low": {"rois": [[SCRIPT, 1, 2, 3], [1, 2, ATTRIBUTE, 4], "nope", [1, 2, 3, float("inf")],
-                                            [True, 1, 2, 3], [4, 5, 9, 10]]},
-                           "high": {"rois": SCRIPT, "nu": SCRIPT, "base_color": SCRIPT}},
-            "timings_s": SCRIPT, "warnings": SCRIPT}
+    data = {
+        "source": {"path": SCRIPT, "width": 40, "height": 40},
+        "disk": {"cx": SCRIPT, "cy": ATTRIBUTE, "r": 20.0},
+        "components": {
+            "low": {
+                "rois": [
+                    [SCRIPT, 1, 2, 3],
+                    [1, 2, ATTRIBUTE, 4],
+                    "nope",
+                    [1, 2, 3, float("inf")],
+                    [True, 1, 2, 3],
+                    [4, 5, 9, 10],
+                ]
+            },
+            "high": {"rois": SCRIPT, "nu": SCRIPT, "base_color": SCRIPT},
+        },
+        "timings_s": SCRIPT,
+        "warnings": SCRIPT,
+    }
     images = {k: "t.png" for k in ("input", "low", "high", "low_map", "high_map", "rotated")}
-    text = render_page([Row(name=SCRIPT, sidecar=Path("x.json"), data=data, images=images)],
-                       [{"files": SCRIPT}, SCRIPT], title=SCRIPT, rotate=ATTRIBUTE)
+    text = render_page(
+        [Row(name=SCRIPT, sidecar=Path("x.json"), data=data, images=images)],
+        [{"files": SCRIPT}, SCRIPT],
+        title=SCRIPT,
+        rotate=ATTRIBUTE,
+    )
     tags = _Tags(text).tags
     assert [t for t, _ in tags].count("script") == 2
     assert not [(t, a) for t, a in tags for name in a if name.startswith("on")]
@@ -229,8 +313,13 @@ def test_svg_overlay_takes_finite_numbers_only():
     rects = [a for t, a in tags if t == "rect"]
     assert rects == [{"x": "4.0", "y": "5.0", "width": "5.0", "height": "5.0", "class": "roi-low"}]
     data["disk"] = {"cx": 20, "cy": 20.5, "r": 19.5}
-    circles = [a for t, a in _Tags(render_page([Row(name="n", sidecar=Path("x.json"), data=data, images=images)],
-                                               [], title="t")).tags if t == "circle"]
+    circles = [
+        a
+        for t, a in _Tags(
+            render_page([Row(name="n", sidecar=Path("x.json"), data=data, images=images)], [], title="t")
+        ).tags
+        if t == "circle"
+    ]
     assert circles == [{"cx": "20.0", "cy": "20.5", "r": "19.5", "class": "disk"}]
 
 
@@ -239,12 +328,14 @@ def test_page_writer_does_not_follow_a_planted_symlink(ctx, tmp_path):
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")
     page = tmp_path / "report.html"
-    (tmp_path / ".report.html.tmp").symlink_to(victim)             # the old fixed temporary name
+    (tmp_path / ".report.html.tmp").symlink_to(victim)  # the old fixed temporary name
     write_html_report(ctx, out, page, thumb=32)
     assert victim.read_text() == "precious"
     assert page.is_file() and not page.is_symlink() and "<tr data-name=" in page.read_text()
-    assert (tmp_path / ".report.html.tmp").is_symlink()            # left alone, not written through
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".report.html.") and p.name != ".report.html.tmp"]
+    assert (tmp_path / ".report.html.tmp").is_symlink()  # left alone, not written through
+    assert not [
+        p for p in tmp_path.iterdir() if p.name.startswith(".report.html.") and p.name != ".report.html.tmp"
+    ]
     # a symlink at the page itself is replaced, not written through
     page.unlink()
     page.symlink_to(victim)

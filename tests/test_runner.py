@@ -19,13 +19,23 @@ import OpenImageIO as oiio
 import pytest
 from click.testing import CliRunner
 
-from clmatcap.bench import generate, write_case
-from clmatcap.cli import main
+from clmatcap.batch.runner import (
+    Job,
+    ProcessExecutor,
+    Progress,
+    discover,
+    image_extensions,
+    is_image_name,
+    plan_jobs,
+    remove_stale_temporaries,
+    run_jobs,
+    summary_table,
+)
+from clmatcap.cli.main import main
 from clmatcap.conventions import Disk, disk_normals
-from clmatcap.images import read_exr, srgb_encode, write_image
-from clmatcap.runner import (Job, Progress, ProcessExecutor, discover, image_extensions,
-                             is_image_name, plan_jobs, remove_stale_temporaries, run_jobs, summary_table)
-from clmatcap.sidecar import quality_of, report_schema, schema
+from clmatcap.format.sidecar import quality_of, report_schema, schema
+from clmatcap.io.images import read_exr, srgb_encode, write_image
+from clmatcap.validation.bench import generate, write_case
 
 SIZE = 16  # paraboloid half size for the conversions here: small, the maps are not what is tested
 
@@ -61,7 +71,9 @@ def make_mixed_folder(folder: Path) -> dict[str, bool]:
     write_oiio(folder / "rgba.png", np.rint(np.dstack([enc, mask]) * 255).astype(np.uint8), "uint8")
     # Non-square with a black margin: 96 x 72, the sphere of radius 28 px in the middle.
     n, mask = disk_normals(Disk(48.0, 36.0, 28.0, 96, 72))
-    shade = (np.clip(n @ np.array([-0.4, 0.5, 0.77]), 0.0, None) + 0.05)[..., None] * np.array([0.8, 0.5, 0.3])
+    shade = (np.clip(n @ np.array([-0.4, 0.5, 0.77]), 0.0, None) + 0.05)[..., None] * np.array(
+        [0.8, 0.5, 0.3]
+    )
     shade *= mask[..., None]
     write_oiio(folder / "sub" / "wide.png", np.rint(srgb_encode(shade) * 255).astype(np.uint8), "uint8")
     write_oiio(folder / "sub" / "grey.jpg", np.rint(enc.mean(axis=2) * 255).astype(np.uint8), "uint8")
@@ -70,8 +82,16 @@ def make_mixed_folder(folder: Path) -> dict[str, bool]:
     touch(folder / "sub" / "text.png", b"this is a text file, not a PNG\n")
     touch(folder / "empty.png")
     touch(folder / "README.txt", b"not an image: never picked up\n")
-    return {"good.png": True, "deep16.png": True, "rgba.png": True, "wide.png": True, "grey.jpg": True,
-            "corrupt.png": False, "text.png": False, "empty.png": False}
+    return {
+        "good.png": True,
+        "deep16.png": True,
+        "rgba.png": True,
+        "wide.png": True,
+        "grey.jpg": True,
+        "corrupt.png": False,
+        "text.png": False,
+        "empty.png": False,
+    }
 
 
 def check_outputs(prefix: Path, size: int = SIZE) -> dict:
@@ -95,7 +115,8 @@ def convert(*args: str):
 
 
 def settings_for_all(settings=None):
-    from clmatcap.decompose import Settings
+    from clmatcap.decompose.pipeline import Settings
+
     settings = settings or Settings()
     return lambda path: (settings, False, None)
 
@@ -113,18 +134,39 @@ def test_image_extensions_are_openimageio_readers():
 
 def test_discovery_walks_recursively_and_mirrors_the_tree(tmp_path):
     lib = tmp_path / "lib"
-    for name in ["top.png", "a/b/gold.PNG", "a/silver.jpg", "a/notes.txt", ".hidden/x.png", "a/.x.png",
-                 "done.low.exr", "done.high.exr", "done.json", "done.png", "c/scan.exr"]:
+    for name in [
+        "top.png",
+        "a/b/gold.PNG",
+        "a/silver.jpg",
+        "a/notes.txt",
+        ".hidden/x.png",
+        "a/.x.png",
+        "done.low.exr",
+        "done.high.exr",
+        "done.json",
+        "done.png",
+        "c/scan.exr",
+    ]:
         touch(lib / name)
-    out = lib / "converted"          # the output folder inside the input tree is not an input
+    out = lib / "converted"  # the output folder inside the input tree is not an input
     touch(out / "old.png")
     sources = discover([lib], outdir=out)
     found = sorted((s.path.relative_to(lib).as_posix(), s.subdir.as_posix()) for s in sources)
-    assert found == [("a/b/gold.PNG", "a/b"), ("a/silver.jpg", "a"), ("c/scan.exr", "c"),
-                     ("done.png", "."), ("top.png", ".")]
+    assert found == [
+        ("a/b/gold.PNG", "a/b"),
+        ("a/silver.jpg", "a"),
+        ("c/scan.exr", "c"),
+        ("done.png", "."),
+        ("top.png", "."),
+    ]
     jobs = plan_jobs(sources, tmp_path / "out", settings_for_all())
     assert [j.output.relative_to(tmp_path / "out").as_posix() for j in jobs] == [
-        "done", "top", "a/silver", "a/b/gold", "c/scan"]
+        "done",
+        "top",
+        "a/silver",
+        "a/b/gold",
+        "c/scan",
+    ]
     assert [j.index for j in jobs] == list(range(5))
 
 
@@ -135,8 +177,12 @@ def test_globs_files_and_missing_paths(tmp_path):
     got = [(s.path.relative_to(tmp_path).as_posix(), s.subdir.as_posix(), s.exists) for s in sources]
     # A glob's files keep their path below its wildcard-free folder (lib); a named file
     # is tried whatever its extension; a file reached twice is taken once.
-    assert got == [("lib/x/one.png", "x", True), ("lib/x/y/two.exr", "x/y", True), ("odd.dat", ".", True),
-                   ("missing.png", ".", False)]
+    assert got == [
+        ("lib/x/one.png", "x", True),
+        ("lib/x/y/two.exr", "x/y", True),
+        ("odd.dat", ".", True),
+        ("missing.png", ".", False),
+    ]
     # Nor does a glob reach into the output folder or take clmatcap's outputs as inputs.
     for name in ["lib/x/y/two.low.exr", "lib/x/y/two.high.exr", "lib/x/y/two.json", "lib/out/o.exr"]:
         touch(tmp_path / name)
@@ -145,14 +191,26 @@ def test_globs_files_and_missing_paths(tmp_path):
 
 
 def test_name_clashes_are_resolved_deterministically_and_logged(tmp_path, caplog):
-    for name in ["lib/gold.png", "lib/gold.jpg", "lib/Gold.tif", "lib/gold_png.exr", "lib/copper.png",
-                 "lib2/gold.png"]:
+    for name in [
+        "lib/gold.png",
+        "lib/gold.jpg",
+        "lib/Gold.tif",
+        "lib/gold_png.exr",
+        "lib/copper.png",
+        "lib2/gold.png",
+    ]:
         touch(tmp_path / name)
-    expected = {"lib/Gold.tif": "Gold_tif", "lib/gold.jpg": "gold_jpg", "lib/gold.png": "gold_png_2",
-                "lib2/gold.png": "gold_png_3", "lib/gold_png.exr": "gold_png", "lib/copper.png": "copper"}
+    expected = {
+        "lib/Gold.tif": "Gold_tif",
+        "lib/gold.jpg": "gold_jpg",
+        "lib/gold.png": "gold_png_2",
+        "lib2/gold.png": "gold_png_3",
+        "lib/gold_png.exr": "gold_png",
+        "lib/copper.png": "copper",
+    }
     for order in ([tmp_path / "lib", tmp_path / "lib2"], [tmp_path / "lib2", tmp_path / "lib"]):
         caplog.clear()
-        with caplog.at_level(logging.WARNING, logger="clmatcap.runner"):
+        with caplog.at_level(logging.WARNING, logger="clmatcap.batch.runner"):
             jobs = plan_jobs(discover(order), tmp_path / "out", settings_for_all())
         names = {j.source.relative_to(tmp_path).as_posix(): j.stem for j in jobs}
         assert names == expected
@@ -160,17 +218,28 @@ def test_name_clashes_are_resolved_deterministically_and_logged(tmp_path, caplog
         notes = {j.stem: j.note for j in jobs}
         assert notes["copper"] is None and notes["gold_png"] is None
         assert "outputs named gold_jpg" in notes["gold_jpg"]
-        assert any("name clash" in r.getMessage() and "Gold_tif, gold_jpg, gold_png_2, gold_png_3" in r.getMessage()
-                   for r in caplog.records)
+        assert any(
+            "name clash" in r.getMessage() and "Gold_tif, gold_jpg, gold_png_2, gold_png_3" in r.getMessage()
+            for r in caplog.records
+        )
 
 
 def test_stale_temporaries_of_a_killed_run_are_removed(tmp_path):
-    from clmatcap.decompose import Settings
+    from clmatcap.decompose.pipeline import Settings
 
-    job = Job(index=0, source=tmp_path / "gold.png", outdir=tmp_path / "out", stem="gold", settings=Settings())
+    job = Job(
+        index=0, source=tmp_path / "gold.png", outdir=tmp_path / "out", stem="gold", settings=Settings()
+    )
     stale = [touch(tmp_path / "out" / n) for n in (".gold.low.0123abcd.tmp.exr", ".gold.json.89abcdef.tmp")]
-    keep = [touch(tmp_path / "out" / n) for n in (".silver.low.0123abcd.tmp.exr", ".gold.low.exr",
-                                                  "gold.low.exr", ".gold.low.0123abcd.tmp.exr.bak")]
+    keep = [
+        touch(tmp_path / "out" / n)
+        for n in (
+            ".silver.low.0123abcd.tmp.exr",
+            ".gold.low.exr",
+            "gold.low.exr",
+            ".gold.low.0123abcd.tmp.exr.bak",
+        )
+    ]
     assert remove_stale_temporaries([job]) == 2
     assert not any(p.exists() for p in stale)
     assert all(p.exists() for p in keep)
@@ -187,7 +256,7 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
     report = json.loads(report_path.read_text())
     jsonschema.validate(report, report_schema())
     status = {Path(f["source"]).name: f for f in report["files"]}
-    assert set(status) == set(expected)            # README.txt is not an input
+    assert set(status) == set(expected)  # README.txt is not an input
     for name, good in expected.items():
         entry = status[name]
         assert entry["status"] == ("converted" if good else "failed"), (name, entry["reason"])
@@ -195,10 +264,17 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
             sidecar = check_outputs(Path(entry["output"]))
             assert entry["components"]["low"]["nu"] == sidecar["components"]["low"]["nu"]
             assert entry["components"]["high"]["mu"] == sidecar["components"]["high"]["mu"]
-            assert set(entry["timings_s"]) >= {"read", "separate", "estimate", "unwarp", "inpaint", "write",
-                                               "total"}
+            assert set(entry["timings_s"]) >= {
+                "read",
+                "separate",
+                "estimate",
+                "unwarp",
+                "inpaint",
+                "write",
+                "total",
+            }
             assert entry["device"] == report["device"]
-            assert entry["quality"] == quality_of(sidecar)     # ok when the sidecar has none
+            assert entry["quality"] == quality_of(sidecar)  # ok when the sidecar has none
         else:
             assert entry["quality"] is None
             assert entry["reason"] and "\n" not in entry["reason"]
@@ -211,7 +287,10 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
     assert (totals["files"], totals["converted"], totals["failed"], totals["skipped"]) == (8, 5, 3, 0)
     assert totals["files_per_second"] > 0 and totals["seconds"] > 0
     flagged = [f["quality"]["verdict"] for f in report["files"] if f["quality"]]
-    assert (totals["suspect"], totals["degenerate"]) == (flagged.count("suspect"), flagged.count("degenerate"))
+    assert (totals["suspect"], totals["degenerate"]) == (
+        flagged.count("suspect"),
+        flagged.count("degenerate"),
+    )
     assert report["executor"] == {"kind": "local", "workers": 2}
     # The summary on stdout names every failure with its reason.
     for name, good in expected.items():
@@ -239,9 +318,9 @@ def test_force_changed_settings_and_changed_source_reconvert(tmp_path):
     assert run("--size", SIZE) == 1
     assert run("--size", SIZE) == 0
     assert run("--size", SIZE, "--force") == 1
-    assert run("--size", 2 * SIZE) == 1                    # other settings
+    assert run("--size", 2 * SIZE) == 1  # other settings
     write_case("constant", 48, tmp_path / "tmp")
-    os.replace(tmp_path / "tmp" / "constant-48.exr", src)   # other bytes under the same name
+    os.replace(tmp_path / "tmp" / "constant-48.exr", src)  # other bytes under the same name
     assert run("--size", 2 * SIZE) == 1
     check_outputs(out / "smooth-48", 2 * SIZE)
 
@@ -284,8 +363,19 @@ def test_sigkill_mid_run_then_rerun_completes(tmp_path):
     count = 10
     _write_library(tmp_path / "in", count)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "clmatcap", "convert", str(tmp_path / "in"), "-o", str(out), "--size", str(SIZE),
-           "--jobs", "2"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "clmatcap",
+        "convert",
+        str(tmp_path / "in"),
+        "-o",
+        str(out),
+        "--size",
+        str(SIZE),
+        "--jobs",
+        "2",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_for_sidecar(out, proc)
@@ -309,19 +399,33 @@ def test_sigkill_mid_run_then_rerun_completes(tmp_path):
         check_outputs(out / f"m{i:02d}")
     assert not temporaries(out)
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        f"m{i:02d}{s}" for i in range(count) for s in (".low.exr", ".high.exr", ".json"))
+        f"m{i:02d}{s}" for i in range(count) for s in (".low.exr", ".high.exr", ".json")
+    )
 
 
 def test_sigint_finishes_files_in_flight_reports_and_exits_130(tmp_path):
     count = 10
     _write_library(tmp_path / "in", count)
     out, report_path = tmp_path / "out", tmp_path / "report.json"
-    cmd = [sys.executable, "-m", "clmatcap", "convert", str(tmp_path / "in"), "-o", str(out), "--size", str(SIZE),
-           "--jobs", "2", "--report", str(report_path)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "clmatcap",
+        "convert",
+        str(tmp_path / "in"),
+        "-o",
+        str(out),
+        "--size",
+        str(SIZE),
+        "--jobs",
+        "2",
+        "--report",
+        str(report_path),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:
         _wait_for_sidecar(out, proc)
-        os.killpg(proc.pid, signal.SIGINT)   # as a terminal's Ctrl-C: the whole process group
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -332,9 +436,11 @@ def test_sigint_finishes_files_in_flight_reports_and_exits_130(tmp_path):
     jsonschema.validate(report, report_schema())
     statuses = [f["status"] for f in report["files"]]
     assert report["totals"]["interrupted"] is True
-    assert "failed" not in statuses and statuses.count("not_started") >= 1 and statuses.count("converted") >= 1
+    assert (
+        "failed" not in statuses and statuses.count("not_started") >= 1 and statuses.count("converted") >= 1
+    )
     for entry in report["files"]:
-        if entry["status"] == "converted":     # the files in flight were finished, whole
+        if entry["status"] == "converted":  # the files in flight were finished, whole
             check_outputs(Path(entry["output"]))
     assert not temporaries(out)
     assert b"not started" in stdout
@@ -346,7 +452,7 @@ from pathlib import Path
 
 
 def convert(task):
-    # A stand-in for clmatcap.runner.convert_task whose worker dies on files named crash*.
+    # A stand-in for clmatcap.batch.runner.convert_task whose worker dies on files named crash*.
     if Path(task.source).name.startswith("crash"):
         os._exit(3)
     time.sleep(0.05)
@@ -363,10 +469,19 @@ def test_a_crashing_worker_fails_only_its_own_file(tmp_path, monkeypatch):
     import clmatcap_crashing
 
     names = ["a.png", "b.png", "crash.png", "c.png", "d.png", "e.png"]
-    jobs = [Job(index=i, source=touch(tmp_path / n, n.encode()), outdir=tmp_path / "out", stem=Path(n).stem,
-                settings=None) for i, n in enumerate(names)]
+    jobs = [
+        Job(
+            index=i,
+            source=touch(tmp_path / n, n.encode()),
+            outdir=tmp_path / "out",
+            stem=Path(n).stem,
+            settings=None,
+        )
+        for i, n in enumerate(names)
+    ]
     outcomes, interrupted, executor = run_jobs(
-        jobs, lambda n: ProcessExecutor(2, function=clmatcap_crashing.convert, threads=1))
+        jobs, lambda n: ProcessExecutor(2, function=clmatcap_crashing.convert, threads=1)
+    )
     assert not interrupted and executor == {"kind": "local", "workers": 2}
     got = {o.job.source.name: o.status for o in outcomes}
     assert got == {n: ("failed" if n == "crash.png" else "converted") for n in names}
@@ -381,10 +496,19 @@ def test_dask_executor_gives_the_same_outputs_and_report(tmp_path):
     touch(tmp_path / "in" / "broken.png", b"\x89PNG\r\n\x1a\nnot really")
     local = convert(tmp_path / "in", "-o", tmp_path / "local", "--size", SIZE, "--jobs", 1, "--json")
     assert local.exit_code == 1, local.output
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster:
-        remote = convert(tmp_path / "in", "-o", tmp_path / "dask", "--size", SIZE, "--json",
-                         "--scheduler", cluster.scheduler_address)
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        remote = convert(
+            tmp_path / "in",
+            "-o",
+            tmp_path / "dask",
+            "--size",
+            SIZE,
+            "--json",
+            "--scheduler",
+            cluster.scheduler_address,
+        )
     assert remote.exit_code == 1, remote.output
     a, b = json.loads(local.stdout), json.loads(remote.stdout)
     assert b["executor"]["kind"] == "dask" and b["executor"]["scheduler"] == cluster.scheduler_address
@@ -438,10 +562,19 @@ def test_progress_bar_on_a_terminal_and_silence_elsewhere():
 
 @pytest.mark.parametrize("terminal", [True, False])
 def test_a_bar_on_a_terminal_and_one_line_per_file_otherwise(tmp_path, terminal):
-    from clmatcap.runner import run_batch
+    from clmatcap.batch.runner import run_batch
 
-    jobs = [Job(index=0, source=tmp_path / "a.png", outdir=tmp_path, stem="a", settings=None, skip_reason="told so"),
-            Job(index=1, source=tmp_path / "gone.png", outdir=tmp_path, stem="gone", settings=None, exists=False)]
+    jobs = [
+        Job(
+            index=0,
+            source=tmp_path / "a.png",
+            outdir=tmp_path,
+            stem="a",
+            settings=None,
+            skip_reason="told so",
+        ),
+        Job(index=1, source=tmp_path / "gone.png", outdir=tmp_path, stem="gone", settings=None, exists=False),
+    ]
     stream = _Terminal() if terminal else io.StringIO()
     handler = logging.StreamHandler(stream)
     root = logging.getLogger("clmatcap")
@@ -456,7 +589,7 @@ def test_a_bar_on_a_terminal_and_one_line_per_file_otherwise(tmp_path, terminal)
     text = stream.getvalue()
     assert [f["status"] for f in report["files"]] == ["skipped", "failed"]
     assert "failed" in text and "gone.png: no such file or directory" in text
-    assert ("skipped" in text) is not terminal        # per-file lines give way to the bar
+    assert ("skipped" in text) is not terminal  # per-file lines give way to the bar
     assert ("2/2" in text and "\r\x1b[K" in text) is terminal
 
 
@@ -467,7 +600,9 @@ def test_quiet_json_and_summary(tmp_path):
     assert loud.exit_code == 1
     assert "[1/2]" in loud.stderr and "[2/2]" in loud.stderr
     assert "converted" in loud.stdout and "bad.png" in loud.stdout and "files/s" in loud.stdout
-    assert re.fullmatch(r"converted 1( \(1 (suspect|degenerate)\))?, skipped 0, failed 1", loud.stdout.splitlines()[-1])
+    assert re.fullmatch(
+        r"converted 1( \(1 (suspect|degenerate)\))?, skipped 0, failed 1", loud.stdout.splitlines()[-1]
+    )
     quiet = convert(tmp_path / "in", "-o", tmp_path / "out", "--size", SIZE, "--jobs", 1, "--quiet")
     assert quiet.exit_code == 1 and quiet.stdout == ""
     assert "bad.png" in quiet.stderr and "skipped" not in quiet.stderr
@@ -479,11 +614,14 @@ def test_quiet_json_and_summary(tmp_path):
     assert "skipped" in summary_table(report)
 
 
-@pytest.mark.parametrize("args, words", [
-    ([], "Missing option"),
-    (["x.png", "-o", "out", "--manifest", "m.toml"], "not both"),
-    (["x.png", "-o", "out", "--jobs", "0"], "--jobs"),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        ([], "Missing option"),
+        (["x.png", "-o", "out", "--manifest", "m.toml"], "not both"),
+        (["x.png", "-o", "out", "--jobs", "0"], "--jobs"),
+    ],
+)
 def test_usage_errors_exit_2(tmp_path, monkeypatch, args, words):
     (tmp_path / "m.toml").write_text('inputs = ["a"]\n')
     monkeypatch.chdir(tmp_path)
@@ -496,27 +634,27 @@ def test_usage_errors_exit_2(tmp_path, monkeypatch, args, words):
 
 
 def test_json_writer_never_writes_through_a_planted_symlink(tmp_path, monkeypatch):
-    from clmatcap import sidecar as sc
+    from clmatcap.format import sidecar as sc
 
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")
     target = tmp_path / "report.json"
-    (tmp_path / ".report.json.tmp").symlink_to(victim)             # a fixed name, as the page writer had
+    (tmp_path / ".report.json.tmp").symlink_to(victim)  # a fixed name, as the page writer had
     names = iter(["deadbeef", "cafef00d"])
     monkeypatch.setattr(sc.secrets, "token_hex", lambda n: next(names))
-    (tmp_path / ".report.json.deadbeef.tmp").symlink_to(victim)    # even the random name, guessed
+    (tmp_path / ".report.json.deadbeef.tmp").symlink_to(victim)  # even the random name, guessed
     sc.write_json_atomic(target, {"a": 1})
     monkeypatch.undo()
     assert victim.read_text() == "precious" and json.loads(target.read_text()) == {"a": 1}
-    assert (tmp_path / ".report.json.deadbeef.tmp").is_symlink()   # skipped, not followed or removed
+    assert (tmp_path / ".report.json.deadbeef.tmp").is_symlink()  # skipped, not followed or removed
     assert not (tmp_path / ".report.json.cafef00d.tmp").exists()
     umask = os.umask(0)
     os.umask(umask)
-    assert target.stat().st_mode & 0o777 == 0o666 & ~umask         # as readable as a plain open() makes it
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask  # as readable as a plain open() makes it
 
 
 def test_json_writer_leaves_no_temporary_file_on_failure(tmp_path, monkeypatch):
-    from clmatcap.sidecar import write_json_atomic
+    from clmatcap.format.sidecar import write_json_atomic
 
     with pytest.raises(ValueError):
         write_json_atomic(tmp_path / "a.json", {"x": float("nan")})

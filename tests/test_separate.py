@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from clmatcap.conventions import Disk, disk_normals
-from clmatcap.separate import disk_geometry, separate
+from clmatcap.decompose.separate import disk_geometry, separate
 
 
 def numpy_opening(rgb: np.ndarray, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
@@ -22,10 +23,12 @@ def numpy_opening(rgb: np.ndarray, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
     d = normals @ normals.T
     valid = d > 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        eroded = np.stack([np.where(valid, values[:, c][None, :] / d, np.inf).min(axis=1)
-                           for c in range(3)], axis=1)
-    opened = np.stack([np.where(valid, eroded[:, c][None, :] * d, -np.inf).max(axis=1)
-                       for c in range(3)], axis=1)
+        eroded = np.stack(
+            [np.where(valid, values[:, c][None, :] / d, np.inf).min(axis=1) for c in range(3)], axis=1
+        )
+    opened = np.stack(
+        [np.where(valid, eroded[:, c][None, :] * d, -np.inf).max(axis=1) for c in range(3)], axis=1
+    )
     return eroded, opened
 
 
@@ -97,8 +100,12 @@ def test_off_centre_disk_in_non_square_image(ctx):
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), size=st.integers(12, 48),
-       gamma=st.floats(0.2, 6.0), zeros=st.floats(0.0, 0.5))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    size=st.integers(12, 48),
+    gamma=st.floats(0.2, 6.0),
+    zeros=st.floats(0.0, 0.5),
+)
 def test_opening_properties(ctx, seed, size, gamma, zeros):
     """erode ≤ input, opening ≤ input, both components ≥ 0, low + high = input."""
     rng = np.random.default_rng(seed)

@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from clmatcap import conventions
-from clmatcap.sphere_filter import (blur_paraboloid, blur_reference, integrate, sample,
-                                    texel_solid_angles, working_size)
+from clmatcap.edit.blur import (
+    blur_paraboloid,
+    blur_reference,
+    integrate,
+    sample,
+    texel_solid_angles,
+    working_size,
+)
 
 
 def _unit(v):
@@ -18,7 +24,7 @@ def _unit(v):
 def _gaussian_map(size, d, variance, peak=1.0):
     dirs = conventions.paraboloid_directions(size)
     g = np.arccos(np.clip(dirs @ _unit(d), -1, 1))
-    return (peak * np.exp(-g ** 2 / (2 * variance)))[..., None].repeat(3, -1).astype(np.float32)
+    return (peak * np.exp(-(g**2) / (2 * variance)))[..., None].repeat(3, -1).astype(np.float32)
 
 
 def _angular_variance(pmap, d):
@@ -26,7 +32,7 @@ def _angular_variance(pmap, d):
     dirs = conventions.paraboloid_directions(pmap.shape[0])
     g = np.arccos(np.clip(dirs @ _unit(d), -1, 1))
     w = texel_solid_angles(pmap.shape[0]) * pmap[..., 0]
-    return float((w * g ** 2).sum() / w.sum() / 2.0)
+    return float((w * g**2).sum() / w.sum() / 2.0)
 
 
 def test_solid_angles_cover_the_sphere_once():

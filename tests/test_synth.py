@@ -18,8 +18,8 @@ from clmatcap.conventions import (
     unwarp,
     warp,
 )
-from clmatcap.estimate import base_color, bilinear_in_disk
-from clmatcap.synth import DEMO_PEAK, Primitive, demo_components, demo_matcap, primitive_matcap
+from clmatcap.decompose.estimate import base_color, bilinear_in_disk
+from clmatcap.validation.synth import DEMO_PEAK, Primitive, demo_components, demo_matcap, primitive_matcap
 
 
 def _slice(theta_c, phi, half=0.5, n=401):
@@ -33,7 +33,7 @@ def _slice(theta_c, phi, half=0.5, n=401):
 def test_blob_profile_is_the_gaussian_along_theta(theta):
     prim = Primitive("blob", theta, 1.1, 0.02, amplitude=0.8)
     t, d = _slice(theta, 1.1)
-    expected = 0.8 * np.exp(-(t - theta) ** 2 / (2 * 0.02))
+    expected = 0.8 * np.exp(-((t - theta) ** 2) / (2 * 0.02))
     np.testing.assert_allclose(prim.evaluate(d), expected, atol=1e-12)
 
 
@@ -103,6 +103,7 @@ def test_primitive_validation():
 
 
 # --- demo MatCap -------------------------------------------------------------------
+
 
 def test_demo_matcap_is_a_plausible_ldr_image():
     img = demo_matcap(128)

@@ -1,0 +1,195 @@
+"""Spherical mapping (paper §4.2, Fig. 9 left): unwarp a component into a dual paraboloid map.
+
+The caller has white-balanced the component (divided it by its base colour
+α0).  The map is filled by inverse mapping, one texel q at a time, as the
+paper describes: q has the direction ω_q (``paraboloid_direction``, guard band
+included), which is rotated back to its normal n_q = rot(ω_q, -µθ) about
+e2 × ω_q with θ = acos(e2 · ω_q) / (1 + µ), i.e. the direction at elevation
+θ with the azimuth of ω_q; the colour is the MatCap's at n_q.
+
+- Blind spot: directions whose unwarped elevation exceeds π/2 were never seen.
+  Since cos is decreasing on [0, π], θ_ω / (1 + µ) > π/2 is ω_z < -sin(µπ/2)
+  for µ in [0, 1]: the kernel tests that threshold instead of an acos, so for
+  µ = 0 the blind spot is exactly ω_z < 0.  For µ = 1 nothing is blind by this
+  rule; directions near -z then look up the very rim of the disk.
+- Lookup: bilinear over the four pixels around the normal's pixel position,
+  using only the taps inside the disk (pixels outside the disk take no part in
+  any computation) with a non-zero weight, the weights renormalised over
+  them.  A texel with no such tap is unknown too (it can only happen within a
+  pixel of the rim, i.e. at the edge of the blind spot).
+
+The OpenCL kernel is ``kernels/paraboloid.cl``; :func:`unwarp_reference` is
+its numpy twin, written with :mod:`clmatcap.conventions` in float64.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pyopencl as cl
+
+from clmatcap import conventions
+from clmatcap.conventions import Disk
+from clmatcap.opencl.device import get_program, get_queue, round_up, to_device
+
+log = logging.getLogger(__name__)
+
+#: Work-group shape of the unwarp kernel (texel columns, texel rows).
+LOCAL_SIZE = (16, 8)
+
+
+def _check(component: np.ndarray, disk: Disk, mu: float, size: int) -> np.ndarray:
+    component = np.asarray(component)
+    if component.ndim != 3 or component.shape[2] != 3:
+        raise ValueError(f"component must be an (H, W, 3) image, got shape {component.shape}")
+    if component.shape[:2] != (disk.height, disk.width):
+        raise ValueError(
+            f"component is {component.shape[1]}x{component.shape[0]} px but the disk "
+            f"belongs to a {disk.width}x{disk.height} px image"
+        )
+    if not disk.r > 0:
+        raise ValueError(f"disk radius must be positive, got {disk.r}")
+    if not 0.0 <= mu <= 1.0:
+        raise ValueError(f"mu must lie in [0, 1] (µ(ν) is clamped so), got {mu}")
+    if int(size) != size or size < 1:
+        raise ValueError(f"paraboloid size must be a positive integer, got {size}")
+    inside = conventions.disk_mask(disk)
+    if not np.isfinite(component[inside]).all():
+        raise ValueError("component has non-finite values inside the disk")
+    # Pixels outside the disk take no part: zero them so that a tap weighted 0
+    # never multiplies whatever they held (NaN included).
+    return np.where(inside[..., None], component, 0.0).astype(np.float32)
+
+
+def blind_spot_zmin(mu: float) -> float:
+    """The z below which directions are in the blind spot: θ_ω / (1 + µ) > π/2 ⇔ ω_z < -sin(µπ/2)."""
+    return -float(np.sin(mu * np.pi / 2.0))
+
+
+def _poison(component: np.ndarray, untrusted: np.ndarray | None) -> np.ndarray:
+    """Untrusted pixels become NaN, so any texel whose lookup touches one comes out non-finite."""
+    if untrusted is None or not np.any(untrusted):
+        return component
+    out = component.copy()
+    out[np.asarray(untrusted, bool)] = np.nan
+    return out
+
+
+def _unknown_where_poisoned(pmap: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    bad = ~np.isfinite(pmap).all(axis=-1)
+    if bad.any():
+        pmap[bad] = 0.0
+        known = known & ~bad
+    return pmap, known
+
+
+def unwarp_to_paraboloid(
+    ctx: cl.Context,
+    component: np.ndarray,
+    disk: Disk,
+    *,
+    mu: float,
+    size: int,
+    untrusted: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unwarp a white-balanced MatCap component into a dual paraboloid map, on OpenCL.
+
+    Parameters
+    ----------
+    ctx : pyopencl.Context
+        The context to run on (:func:`clmatcap.opencl.device.get_context`).
+    component : ndarray, shape (H, W, 3)
+        Linear RGB component already divided by its base colour α0.  Only
+        the pixels inside ``disk`` are read.
+    disk : clmatcap.conventions.Disk
+        The sphere's disk in the component's image.
+    mu : float
+        Filter slope µ in [0, 1] (paper §3, µ(ν)).
+    size : int
+        Paraboloid size S: the map is 2S × S, front half on the left.
+    untrusted : ndarray of bool, shape (H, W), optional
+        Pixels not to be looked up (a dark anti-aliased rim or ring): texels
+        that would read them are unknown, part of the blind spot, and filled.
+        This is what keeps the rim, which the warp squeezes into a pinwheel
+        around -z, out of the maps.
+
+    Returns
+    -------
+    pmap : ndarray, float32, shape (S, 2S, 3)
+        The dual paraboloid map; 0 on unknown texels.
+    known : ndarray, bool, shape (S, 2S)
+        False on the blind spot and on texels whose lookup found no pixel of
+        the disk; :func:`clmatcap.decompose.inpaint.inpaint_blind_spot` fills them.
+    """
+    component = _poison(_check(component, disk, mu, size), untrusted)
+    size = int(size)
+    queue = get_queue(ctx)
+    program = get_program(ctx, "paraboloid")
+    src = to_device(queue, component)
+    pmap = np.empty((size, 2 * size, 3), np.float32)
+    known = np.empty((size, 2 * size), np.uint8)
+    mf = cl.mem_flags
+    pmap_buf = cl.Buffer(ctx, mf.WRITE_ONLY, pmap.nbytes)
+    known_buf = cl.Buffer(ctx, mf.WRITE_ONLY, known.nbytes)
+    kernel = cl.Kernel(program, "unwarp_paraboloid")
+    kernel.set_args(
+        src,
+        np.int32(disk.width),
+        np.int32(disk.height),
+        np.float32(disk.cx),
+        np.float32(disk.cy),
+        np.float32(disk.r),
+        np.int32(size),
+        np.float32(mu),
+        np.float32(blind_spot_zmin(mu)),
+        pmap_buf,
+        known_buf,
+    )
+    global_size = (round_up(2 * size, LOCAL_SIZE[0]), round_up(size, LOCAL_SIZE[1]))
+    cl.enqueue_nd_range_kernel(queue, kernel, global_size, LOCAL_SIZE)
+    cl.enqueue_copy(queue, pmap, pmap_buf)
+    cl.enqueue_copy(queue, known, known_buf)
+    queue.finish()
+    pmap, known = _unknown_where_poisoned(pmap, known.astype(bool))
+    log.debug("unwarped S=%d mu=%.4f: %d of %d texels unknown", size, mu, int((~known).sum()), known.size)
+    return pmap, known
+
+
+def unwarp_reference(
+    component: np.ndarray, disk: Disk, *, mu: float, size: int, untrusted: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy (float64) twin of :func:`unwarp_to_paraboloid`, for tests.
+
+    Written directly with :mod:`clmatcap.conventions`: texel directions,
+    ``unwarp`` for the normal and the blind spot, ``normal_to_pixel`` and
+    ``disk_mask`` for the lookup.  Same parameters and returns (pmap in
+    float64).
+    """
+    component = _poison(_check(component, disk, mu, size), untrusted)
+    size = int(size)
+    omega = conventions.paraboloid_directions(size)
+    n, seen = conventions.unwarp(omega, mu)
+    px, py = conventions.normal_to_pixel(n, disk)
+    x, y = px - 0.5, py - 0.5
+    i0, j0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    ax, ay = x - i0, y - j0
+    inside = conventions.disk_mask(disk)
+    value = np.zeros(omega.shape, np.float64)
+    wsum = np.zeros(omega.shape[:2], np.float64)
+    for di, dj, weight in (
+        (0, 0, (1 - ax) * (1 - ay)),
+        (1, 0, ax * (1 - ay)),
+        (0, 1, (1 - ax) * ay),
+        (1, 1, ax * ay),
+    ):
+        ii, jj = i0 + di, j0 + dj
+        ok = (ii >= 0) & (jj >= 0) & (ii < disk.width) & (jj < disk.height)
+        ic, jc = np.clip(ii, 0, disk.width - 1), np.clip(jj, 0, disk.height - 1)
+        w = np.where(ok & inside[jc, ic] & seen, weight, 0.0)
+        value += w[..., None] * component[jc, ic].astype(np.float64)
+        wsum += w
+    known = wsum > 0
+    value[known] /= wsum[known][:, None]
+    value[~known] = 0.0
+    return _unknown_where_poisoned(value, known)

@@ -1,0 +1,863 @@
+"""Triangle meshes: reading OBJ/PLY, built-in demo meshes, and rasterisation to screen-space normals.
+
+The renderer (paper §5) shades a surface from its screen-space normals only;
+this module turns a mesh into those normals, in the MatCap's view space
+(:mod:`clmatcap.conventions`): +x right, +y up, +z toward the viewer,
+orthographic projection, pixel (i, j) centred at (i + .5, j + .5) with row 0
+at the top.
+
+Rasterisation is vectorised numpy: every triangle's pixel bounding box is
+expanded into (triangle, pixel) candidates, a chunk of triangles at a time so
+that memory stays bounded, the candidates outside the triangle are dropped,
+and a z-buffer keeps the nearest sample per pixel.  One sample per pixel (no
+anti-aliasing).  Shading is smooth: area-weighted vertex normals (the sum of
+the un-normalised face cross products), interpolated barycentrically and
+renormalised.  A sample on a triangle that faces away from the viewer (an open
+mesh seen from inside, or inconsistent winding) has its normal flipped; the
+few samples whose interpolated normal still points slightly away (smooth
+normals at the silhouette) are projected onto n_z = 0, so that every output
+normal has n_z ≥ 0, as a MatCap's do.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from clmatcap.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: Upper bound on the (triangle, pixel) candidates expanded at once by :func:`rasterize_normals`.
+CHUNK_CANDIDATES = 1 << 21
+
+DEMO_KINDS = ("knot", "blob")
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def load_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a triangle mesh from a Wavefront OBJ or a PLY file.
+
+    OBJ: ``v`` lines (x y z, further numbers ignored) and ``f`` lines whose
+    corners are ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn`` (1-based, negative
+    indices relative to the vertices read so far, ``\\`` line continuation);
+    every other statement is ignored.  PLY: ``ascii``, ``binary_little_endian``
+    or ``binary_big_endian``; the ``vertex`` element's ``x``, ``y``, ``z``
+    (any numeric type) and the ``face`` element's ``vertex_indices`` (or
+    ``vertex_index``) list of any integer type; other properties and elements
+    are skipped.  Polygons are fan-triangulated (v0, vk, vk+1).
+
+    Parameters
+    ----------
+    path : str or path-like
+        ``.obj`` or ``.ply`` (chosen by suffix; a file starting with ``ply``
+        is read as PLY whatever its suffix).
+
+    Returns
+    -------
+    vertices : numpy.ndarray
+        (V, 3) float64.
+    faces : numpy.ndarray
+        (F, 3) int64 indices into ``vertices``, F ≥ 1.
+
+    Raises
+    ------
+    InputError
+        The file cannot be read or is malformed; the message starts with the
+        path and names the line (OBJ, ASCII PLY, PLY header) or element.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read mesh: {exc.strerror or exc}") from None
+    if data[:3] == b"ply" or path.suffix.lower() == ".ply":
+        vertices, faces = _read_ply(path, data)
+    elif path.suffix.lower() == ".obj":
+        vertices, faces = _read_obj(path, data)
+    else:
+        raise InputError(f"{path}: unsupported mesh format {path.suffix!r} (use .obj or .ply)")
+    if len(faces) == 0:
+        raise InputError(f"{path}: no faces")
+    if not np.all(np.isfinite(vertices)):
+        raise InputError(f"{path}: vertex coordinates hold NaN or infinite values")
+    log.debug("%s: %d vertices, %d triangles", path, len(vertices), len(faces))
+    return vertices, faces
+
+
+def _fan(polygons: list[list[int]]) -> np.ndarray:
+    """Fan-triangulate polygons (lists of ≥ 3 indices) into an (F, 3) int64 array, in file order."""
+    if not polygons:
+        return np.zeros((0, 3), np.int64)
+    lengths = np.fromiter((len(p) for p in polygons), dtype=np.int64, count=len(polygons))
+    return _fan_groups(
+        [
+            (rows, np.asarray([polygons[r] for r in rows], dtype=np.int64))
+            for rows in (np.flatnonzero(lengths == n) for n in np.unique(lengths))
+        ]
+    )
+
+
+def _fan_groups(groups: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """[(polygon numbers, (P, n) polygons)] to triangles, ordered by polygon number (file order)."""
+    if not groups:
+        return np.zeros((0, 3), np.int64)
+    keys = np.concatenate([np.repeat(rows, poly.shape[1] - 2) for rows, poly in groups])
+    tris = np.concatenate([_fan_array(poly.astype(np.int64)) for _, poly in groups])
+    return tris[np.argsort(keys, kind="stable")]
+
+
+def _fan_array(poly: np.ndarray) -> np.ndarray:
+    """(P, n) polygons of equal size to (P·(n-2), 3) triangles (v0, vk, vk+1), polygon-major."""
+    n = poly.shape[1]
+    k = np.arange(1, n - 1)
+    tris = np.stack([np.broadcast_to(poly[:, :1], (len(poly), n - 2)), poly[:, k], poly[:, k + 1]], axis=-1)
+    return tris.reshape(-1, 3)
+
+
+def _read_obj(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    text = data.decode("latin-1")  # OBJ has no declared encoding; comments may hold anything
+    vertices: list[tuple[float, float, float]] = []
+    polygons: list[list[int]] = []
+    poly_lines: list[int] = []
+    lines = text.splitlines()
+    number = 0
+    pending = ""
+    start = 0
+    for number, raw in enumerate(lines, start=1):
+        if not pending:
+            start = number
+        if raw.endswith("\\"):
+            pending += raw[:-1] + " "
+            continue
+        line = (pending + raw).split("#", 1)[0]
+        pending = ""
+        tokens = line.split()
+        if not tokens:
+            continue
+        key = tokens[0]
+        if key == "v":
+            if len(tokens) < 4:
+                raise InputError(f"{path}: line {start}: vertex needs 3 coordinates: {line.strip()!r}")
+            try:
+                vertices.append((float(tokens[1]), float(tokens[2]), float(tokens[3])))
+            except ValueError:
+                raise InputError(f"{path}: line {start}: bad vertex coordinate: {line.strip()!r}") from None
+        elif key == "f":
+            if len(tokens) < 4:
+                raise InputError(f"{path}: line {start}: a face needs at least 3 vertices: {line.strip()!r}")
+            corners = []
+            nv = len(vertices)
+            for tok in tokens[1:]:
+                first = tok.split("/", 1)[0]
+                try:
+                    idx = int(first)
+                except ValueError:
+                    raise InputError(f"{path}: line {start}: bad face vertex {tok!r}") from None
+                if idx == 0:
+                    raise InputError(f"{path}: line {start}: vertex index 0 (OBJ indices start at 1)")
+                # Negative indices count back from the last vertex read so far (OBJ spec).
+                resolved = idx - 1 if idx > 0 else nv + idx
+                if resolved < 0:
+                    raise InputError(
+                        f"{path}: line {start}: relative vertex index {idx} before the first vertex"
+                    )
+                corners.append(resolved)
+            polygons.append(corners)
+            poly_lines.append(start)
+    if pending:
+        raise InputError(f"{path}: line {start}: file ends inside a continued line")
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    for corners, at in zip(polygons, poly_lines):
+        if max(corners) >= len(v):
+            bad = max(corners) + 1
+            raise InputError(
+                f"{path}: line {at}: vertex index {bad} out of range (the file has {len(v)} vertices)"
+            )
+    return v, _fan(polygons)
+
+
+_PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
+
+
+def _ply_type(path: Path, number: int, name: str) -> str:
+    try:
+        return _PLY_TYPES[name]
+    except KeyError:
+        raise InputError(f"{path}: line {number}: unknown PLY type {name!r}") from None
+
+
+def _read_ply(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    # Header: ASCII lines up to "end_header".
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise InputError(f"{path}: line 1: not a PLY file (no 'ply' magic or no 'end_header')")
+    nl = data.find(b"\n", end)
+    body_start = len(data) if nl < 0 else nl + 1
+    header = data[:end].decode("latin-1").splitlines()
+    fmt = None
+    elements: list[
+        dict
+    ] = []  # {"name", "count", "props": [(name, type) or (name, (count_type, item_type))], "line"}
+    for number, line in enumerate(header, start=1):
+        tokens = line.split()
+        if number == 1:
+            if tokens != ["ply"]:
+                raise InputError(f"{path}: line 1: not a PLY file")
+            continue
+        if not tokens or tokens[0] in ("comment", "obj_info"):
+            continue
+        if tokens[0] == "format":
+            if (
+                len(tokens) != 3
+                or tokens[1] not in ("ascii", "binary_little_endian", "binary_big_endian")
+                or tokens[2] != "1.0"
+            ):
+                raise InputError(f"{path}: line {number}: unsupported PLY format {line.strip()!r}")
+            fmt = tokens[1]
+        elif tokens[0] == "element":
+            if len(tokens) != 3 or not tokens[2].isdigit():
+                raise InputError(f"{path}: line {number}: bad element line {line.strip()!r}")
+            elements.append({"name": tokens[1], "count": int(tokens[2]), "props": [], "line": number})
+        elif tokens[0] == "property":
+            if not elements:
+                raise InputError(f"{path}: line {number}: property before any element")
+            if len(tokens) == 5 and tokens[1] == "list":
+                ct, it = _ply_type(path, number, tokens[2]), _ply_type(path, number, tokens[3])
+                if ct[0] not in "iu":
+                    raise InputError(
+                        f"{path}: line {number}: list count type must be an integer, got {tokens[2]!r}"
+                    )
+                elements[-1]["props"].append((tokens[4], (ct, it)))
+            elif len(tokens) == 3:
+                elements[-1]["props"].append((tokens[2], _ply_type(path, number, tokens[1])))
+            else:
+                raise InputError(f"{path}: line {number}: bad property line {line.strip()!r}")
+        else:
+            raise InputError(f"{path}: line {number}: unexpected header line {line.strip()!r}")
+    if fmt is None:
+        raise InputError(f"{path}: line 2: PLY header has no format line")
+    names = [e["name"] for e in elements]
+    if "vertex" not in names:
+        raise InputError(f"{path}: PLY file has no vertex element")
+    vert_el = elements[names.index("vertex")]
+    vprops = [p[0] for p in vert_el["props"]]
+    for c in "xyz":
+        if c not in vprops:
+            raise InputError(f"{path}: line {vert_el['line']}: vertex element has no property {c!r}")
+    if "face" in names:
+        face_el = elements[names.index("face")]
+        lists = [p for p in face_el["props"] if isinstance(p[1], tuple)]
+        chosen = [p for p in lists if p[0] in ("vertex_indices", "vertex_index")] or lists
+        if not chosen:
+            raise InputError(f"{path}: line {face_el['line']}: face element has no vertex index list")
+        face_list = chosen[0][0]
+        if chosen[0][1][1][0] not in "iu":
+            raise InputError(f"{path}: line {face_el['line']}: face indices must be integers")
+    else:
+        face_list = None
+
+    header_lines = len(header) + 1
+    if fmt == "ascii":
+        values = _ply_ascii(path, data[body_start:], elements, header_lines)
+    else:
+        values = _ply_binary(path, data[body_start:], elements, "<" if fmt == "binary_little_endian" else ">")
+    v = values["vertex"]
+    vertices = np.stack([np.asarray(v[c], dtype=np.float64) for c in "xyz"], axis=-1)
+    if face_list is None:
+        return vertices, np.zeros((0, 3), np.int64)
+    polygons = values["face"][face_list]  # list of (P, n) arrays of equal-size polygons, with face numbers
+    for numbers, poly in polygons:
+        if poly.shape[1] < 3:
+            raise InputError(
+                f"{path}: face {int(numbers[0])}: a face needs at least 3 vertices, got {poly.shape[1]}"
+            )
+        bad = (poly < 0) | (poly >= len(vertices))
+        if bad.any():
+            r = int(np.argmax(bad.any(axis=1)))
+            raise InputError(
+                f"{path}: face {int(numbers[r])}: vertex index {int(poly[r][bad[r]][0])} out of range "
+                f"(the file has {len(vertices)} vertices)"
+            )
+    return vertices, _fan_groups(polygons)
+
+
+def _group_lists(
+    counts: np.ndarray, items: list[np.ndarray] | np.ndarray
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Group list rows by their length: [(face numbers, (P, n) array)]."""
+    out = []
+    for n in np.unique(counts):
+        rows = np.flatnonzero(counts == n)
+        if isinstance(items, np.ndarray):
+            out.append((rows, items[rows]))
+        else:
+            out.append((rows, np.asarray([items[r] for r in rows]).reshape(len(rows), int(n))))
+    return out
+
+
+def _ply_ascii(path: Path, body: bytes, elements: list[dict], line0: int) -> dict:
+    lines = body.decode("latin-1").splitlines()
+    pos = 0
+    values: dict = {}
+    for el in elements:
+        scalars = {p[0]: [] for p in el["props"] if not isinstance(p[1], tuple)}
+        lists: dict[str, tuple[list, list]] = {p[0]: ([], []) for p in el["props"] if isinstance(p[1], tuple)}
+        row = 0
+        while row < el["count"]:
+            if pos >= len(lines):
+                raise InputError(
+                    f"{path}: line {line0 + pos + 1}: file ends after {row} of {el['count']} {el['name']} rows"
+                )
+            number = line0 + pos + 1
+            tokens = lines[pos].split()
+            pos += 1
+            if not tokens:
+                continue
+            k = 0
+            try:
+                for name, kind in el["props"]:
+                    if isinstance(kind, tuple):
+                        n = int(tokens[k])
+                        if n < 0:
+                            raise ValueError
+                        ints = kind[1][0] in "iu"
+                        vals = [int(t) if ints else float(t) for t in tokens[k + 1 : k + 1 + n]]
+                        if len(vals) != n:
+                            raise IndexError
+                        lists[name][0].append(n)
+                        lists[name][1].append(vals)
+                        k += 1 + n
+                    else:
+                        scalars[name].append(float(tokens[k]))
+                        k += 1
+            except IndexError:
+                raise InputError(f"{path}: line {number}: too few values for a {el['name']} row") from None
+            except ValueError:
+                raise InputError(
+                    f"{path}: line {number}: bad value in a {el['name']} row: {lines[pos - 1].strip()!r}"
+                ) from None
+            if k != len(tokens):
+                raise InputError(
+                    f"{path}: line {number}: {len(tokens) - k} extra values in a {el['name']} row"
+                )
+            row += 1
+        out = {name: np.asarray(v, dtype=np.float64) for name, v in scalars.items()}
+        for name, (counts, items) in lists.items():
+            out[name] = _group_lists(np.asarray(counts, dtype=np.int64), items)
+        values[el["name"]] = out
+    return values
+
+
+def _ply_binary(path: Path, body: bytes, elements: list[dict], order: str) -> dict:
+    pos = 0
+    values: dict = {}
+    for el in elements:
+        count, props, name = el["count"], el["props"], el["name"]
+        has_list = any(isinstance(k, tuple) for _, k in props)
+        dtype = None
+        if not has_list:
+            dtype = np.dtype([(n, order + k) for n, k in props])
+        elif count > 0:
+            # Fast path: every row's lists have the lengths of the first row's (all triangles, say).
+            fields, p = [], pos
+            try:
+                for n, k in props:
+                    if isinstance(k, tuple):
+                        cnt = np.frombuffer(body, dtype=order + k[0], count=1, offset=p)[0]
+                        if cnt < 0:
+                            raise ValueError
+                        fields.append((n + "\0count", order + k[0]))
+                        fields.append((n, order + k[1], (int(cnt),)))
+                        p += np.dtype(k[0]).itemsize + int(cnt) * np.dtype(k[1]).itemsize
+                    else:
+                        fields.append((n, order + k))
+                        p += np.dtype(k).itemsize
+                dtype = np.dtype(fields)
+            except ValueError:
+                dtype = None
+        if dtype is not None:
+            need = dtype.itemsize * count
+            if pos + need <= len(body):
+                rec = np.frombuffer(body, dtype=dtype, count=count, offset=pos)
+                uniform = all(
+                    np.all(rec[n + "\0count"] == rec.dtype[n].shape[0])
+                    for n, k in props
+                    if isinstance(k, tuple)
+                )
+                if uniform:
+                    out = {}
+                    for n, k in props:
+                        if isinstance(k, tuple):
+                            out[n] = [(np.arange(count), np.asarray(rec[n]).reshape(count, -1))]
+                        else:
+                            out[n] = np.asarray(rec[n])
+                    values[name] = out
+                    pos += need
+                    continue
+            elif not has_list:
+                raise InputError(
+                    f"{path}: file truncated in the {name} element ({len(body) - pos} of {need} bytes)"
+                )
+        # General path: rows of varying list lengths, read one by one.
+        scalars: dict = {n: [] for n, k in props if not isinstance(k, tuple)}
+        lists: dict = {n: ([], []) for n, k in props if isinstance(k, tuple)}
+        for row in range(count):
+            for n, k in props:
+                try:
+                    if isinstance(k, tuple):
+                        cnt = int(np.frombuffer(body, dtype=order + k[0], count=1, offset=pos)[0])
+                        pos += np.dtype(k[0]).itemsize
+                        if cnt < 0:
+                            raise InputError(f"{path}: {name} {row}: negative list length {cnt}")
+                        items = np.frombuffer(body, dtype=order + k[1], count=cnt, offset=pos)
+                        pos += cnt * np.dtype(k[1]).itemsize
+                        lists[n][0].append(cnt)
+                        lists[n][1].append(items)
+                    else:
+                        scalars[n].append(np.frombuffer(body, dtype=order + k, count=1, offset=pos)[0])
+                        pos += np.dtype(k).itemsize
+                except ValueError:
+                    raise InputError(f"{path}: file truncated in {name} {row} of {count}") from None
+        out = {n: np.asarray(v) for n, v in scalars.items()}
+        for n, (counts, items) in lists.items():
+            out[n] = _group_lists(np.asarray(counts, dtype=np.int64), items)
+        values[name] = out
+    return values
+
+
+# ----------------------------------------------------------------------------- demo meshes
+
+
+def uv_sphere(*, rings: int = 32, segments: int = 64, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A latitude-longitude sphere about the origin, poles on ±y, faces wound counter-clockwise outside.
+
+    Parameters
+    ----------
+    rings : int
+        Number of latitude bands (≥ 2).
+    segments : int
+        Number of longitude segments (≥ 3); a multiple of 4 puts vertices at
+        x = ±radius and z = ±radius.
+    radius : float
+
+    Returns
+    -------
+    vertices : numpy.ndarray
+        ((rings - 1)·segments + 2, 3) float64.
+    faces : numpy.ndarray
+        (2·(rings - 1)·segments, 3) int64.
+    """
+    if rings < 2 or segments < 3:
+        raise ValueError(f"uv_sphere needs rings >= 2 and segments >= 3, got {rings}, {segments}")
+    theta = np.arange(1, rings) * (np.pi / rings)  # polar angle from +y
+    phi = np.arange(segments) * (2.0 * np.pi / segments)
+    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
+    ring = np.stack(np.broadcast_arrays(st * np.sin(phi), ct, st * np.cos(phi)), axis=-1).reshape(-1, 3)
+    vertices = radius * np.concatenate([[[0.0, 1.0, 0.0]], ring, [[0.0, -1.0, 0.0]]])
+    top, bottom = 0, len(vertices) - 1
+    s = np.arange(segments)
+    s1 = (s + 1) % segments
+    faces = [np.stack([np.full(segments, top), 1 + s, 1 + s1], axis=-1)]
+    for r in range(rings - 2):
+        a, b = 1 + r * segments + s, 1 + r * segments + s1
+        c, d = a + segments, b + segments
+        faces += [np.stack([a, c, d], axis=-1), np.stack([a, d, b], axis=-1)]
+    last = 1 + (rings - 2) * segments
+    faces.append(np.stack([last + s, np.full(segments, bottom), last + s1], axis=-1))
+    return vertices, np.concatenate(faces).astype(np.int64)
+
+
+def _tube_grid(points: np.ndarray, frames_n: np.ndarray, frames_b: np.ndarray, radius: float, radial: int):
+    """A closed tube around a closed polyline: (tubular·radial, 3) vertices, quads split into triangles."""
+    tubular = len(points)
+    a = np.arange(radial) * (2.0 * np.pi / radial)
+    ring = np.cos(a)[None, :, None] * frames_n[:, None, :] + np.sin(a)[None, :, None] * frames_b[:, None, :]
+    vertices = (points[:, None, :] + radius * ring).reshape(-1, 3)
+    i = np.arange(tubular)[:, None]
+    j = np.arange(radial)[None, :]
+    i1, j1 = (i + 1) % tubular, (j + 1) % radial
+    v00, v10, v01, v11 = i * radial + j, i1 * radial + j, i * radial + j1, i1 * radial + j1
+    faces = np.concatenate(
+        [np.stack([v00, v10, v11], -1).reshape(-1, 3), np.stack([v00, v11, v01], -1).reshape(-1, 3)]
+    )
+    return vertices, faces.astype(np.int64)
+
+
+def demo_mesh(kind: str = "knot", *, detail: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """A built-in procedural mesh (no mesh files ship with clmatcap); deterministic.
+
+    Parameters
+    ----------
+    kind : {"knot", "blob"}
+        ``"knot"``: a (2, 3) torus knot (trefoil) tube, 192·detail × 12·detail
+        quads (4608·detail² triangles).  ``"blob"``: a sphere with smooth bumps,
+        48·detail rings × 96·detail segments (about 9200·detail² triangles).
+        Both are closed, wound counter-clockwise seen from outside, and fit in
+        a unit-radius ball about the origin.
+    detail : int
+        Tessellation multiplier (≥ 1).
+
+    Returns
+    -------
+    vertices : numpy.ndarray
+        (V, 3) float64.
+    faces : numpy.ndarray
+        (F, 3) int64.
+    """
+    if kind not in DEMO_KINDS:
+        raise ValueError(f"demo mesh kind must be one of {DEMO_KINDS}, got {kind!r}")
+    if int(detail) != detail or detail < 1:
+        raise ValueError(f"detail must be a positive integer, got {detail!r}")
+    detail = int(detail)
+    if kind == "blob":
+        v, f = uv_sphere(rings=48 * detail, segments=96 * detail)
+        x, y, z = v[:, 0], v[:, 1], v[:, 2]
+        bumps = 0.08 * np.sin(5 * x + 1) * np.sin(4 * y + 2) * np.sin(3 * z + 0.5) + 0.05 * np.cos(7 * y) * x
+        v = v * (1.0 + bumps)[:, None]
+        return v / np.linalg.norm(v, axis=1).max(), f
+    # Torus knot p = 2, q = 3: the curve winds p times around the torus axis (y here, so that
+    # the knot faces the viewer) and q times through its hole.
+    p, q, tube = 2, 3, 0.4
+    tubular, radial = 192 * detail, 12 * detail
+
+    def curve(u: np.ndarray) -> np.ndarray:
+        r = 2.0 + np.cos(q / p * u)
+        return np.stack([r * np.cos(u), r * np.sin(u), np.sin(q / p * u)], axis=-1) * 0.5
+
+    u = np.arange(tubular) * (2.0 * np.pi * p / tubular)
+    points = curve(u)
+    # Frenet-like frame from analytic-enough central differences: periodic, so the tube closes.
+    h = 1e-4
+    t = curve(u + h) - curve(u - h)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    acc = curve(u + h) - 2 * points + curve(u - h)
+    n = acc - np.sum(acc * t, axis=1, keepdims=True) * t
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    b = np.cross(t, n)
+    v, f = _tube_grid(points, n, b, tube * 0.5, radial)
+    # Orient outward: the ring parameter runs n → b; with b = t × n the quads (i, i+1, ...) face out
+    # when the sweep and the ring turn together; check one face and flip all if needed.
+    centre = points[0]
+    tri = v[f[0]]
+    if np.dot(np.cross(tri[1] - tri[0], tri[2] - tri[0]), tri.mean(axis=0) - centre) < 0:
+        f = f[:, ::-1].copy()
+    return v / np.linalg.norm(v, axis=1).max(), f
+
+
+# ----------------------------------------------------------------------------- rasterisation
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals: the normalised sum of the incident faces' cross products.
+
+    Parameters
+    ----------
+    vertices : numpy.ndarray
+        (V, 3).
+    faces : numpy.ndarray
+        (F, 3) indices, counter-clockwise seen from the side the normals point to.
+
+    Returns
+    -------
+    numpy.ndarray
+        (V, 3) float64 unit normals; zero for vertices that no face with area uses.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # |cross| = 2 · area: area weighting
+    acc = np.zeros_like(v)
+    for c in range(3):
+        for k in range(3):
+            acc[:, k] += np.bincount(f[:, c], weights=cross[:, k], minlength=len(v))
+    length = np.linalg.norm(acc, axis=1, keepdims=True)
+    return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+
+
+def corner_normals(vertices: np.ndarray, faces: np.ndarray, *, crease_angle: float) -> np.ndarray:
+    """Per-corner normals with hard edges: area-weighted over the incident faces within ``crease_angle``.
+
+    Each corner (face f, vertex v) averages, with area weights, the faces around v
+    whose normal is within ``crease_angle`` degrees of f's own, so that edges
+    sharper than that stay sharp (a cube stored with 8 shared vertices keeps flat
+    faces) while gentler ones are smoothed.
+
+    Parameters
+    ----------
+    vertices : numpy.ndarray
+        (V, 3).
+    faces : numpy.ndarray
+        (F, 3) indices.
+    crease_angle : float
+        Degrees, in [0, 180].
+
+    Returns
+    -------
+    numpy.ndarray
+        (F, 3, 3) float64 unit normals (zero for corners of degenerate faces).
+    """
+    if not 0.0 <= crease_angle <= 180.0:
+        raise ValueError(f"crease_angle must lie in [0, 180] degrees, got {crease_angle!r}")
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    length = np.linalg.norm(cross, axis=1, keepdims=True)
+    unit = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
+    corner_vertex = f.reshape(-1)
+    corner_face = np.repeat(np.arange(len(f)), 3)
+    order = np.argsort(corner_vertex, kind="stable")
+    group_size = np.bincount(corner_vertex, minlength=len(v))
+    group_start = np.cumsum(group_size) - group_size
+    # All (corner, corner') pairs sharing a vertex: sum of valence² pairs.
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    size_c = group_size[corner_vertex]
+    a = np.repeat(np.arange(len(corner_vertex)), size_c)
+    offset = np.arange(len(a)) - np.repeat(np.cumsum(size_c) - size_c, size_c)
+    b = order[group_start[corner_vertex[a]] + offset]
+    fa, fb = corner_face[a], corner_face[b]
+    keep = np.einsum("ij,ij->i", unit[fa], unit[fb]) >= math.cos(math.radians(crease_angle)) - 1e-12
+    acc = np.zeros((len(corner_vertex), 3))
+    for k in range(3):
+        acc[:, k] = np.bincount(a[keep], weights=cross[fb[keep], k], minlength=len(corner_vertex))
+    n = np.linalg.norm(acc, axis=1, keepdims=True)
+    return np.divide(acc, n, out=np.zeros_like(acc), where=n > 0).reshape(-1, 3, 3)
+
+
+def rasterize_normals(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    size: int,
+    rotation: np.ndarray | None = None,
+    margin: float = 0.05,
+    crease_angle: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rasterise a mesh orthographically into view-space normals, z-buffered and smooth-shaded.
+
+    The mesh is rotated (``v' = rotation @ v``), then its projected bounding
+    box is centred in the size × size frame and scaled uniformly so that its
+    larger side spans ``size · (1 - 2 · margin)`` pixels.  The viewer looks
+    down -z: the sample with the largest z wins each pixel.  Pixel (i, j) is
+    sampled at its centre x = i + .5, y = j + .5 (row 0 at the top, +y up),
+    so a unit sphere rasterised with ``margin=0`` covers the inscribed disk of
+    :meth:`clmatcap.conventions.Disk.inscribed` with the normals of
+    :func:`clmatcap.conventions.disk_normals`.
+
+    Parameters
+    ----------
+    vertices : numpy.ndarray
+        (V, 3) positions.
+    faces : numpy.ndarray
+        (F, 3) vertex indices; degenerate and edge-on triangles are skipped.
+    size : int
+        Output side in pixels.
+    rotation : numpy.ndarray, optional
+        3 × 3 matrix applied to the mesh before projection (identity if None).
+    margin : float
+        Empty border on each side, as a fraction of ``size``, in [0, 0.5).
+    crease_angle : float, optional
+        Degrees: keep edges sharper than this hard (:func:`corner_normals`).
+        None (the default) smooths every shared vertex.
+
+    Returns
+    -------
+    normals : numpy.ndarray
+        (size, size, 3) float32 unit normals with n_z ≥ 0; zero outside the mask.
+    mask : numpy.ndarray
+        (size, size) bool, True where the mesh covers the pixel centre.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, indices out of range, non-finite values, a bad size,
+        rotation or margin, or a mesh with no extent in the view plane.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"vertices must be (V, 3) and faces (F, 3), got {v.shape} and {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must hold integers, got {f.dtype}")
+    f = f.astype(np.int64)
+    if len(f) and (f.min() < 0 or f.max() >= len(v)):
+        raise ValueError(f"face indices must lie in [0, {len(v)}), got [{f.min()}, {f.max()}]")
+    if not np.all(np.isfinite(v)):
+        raise ValueError("vertices hold NaN or infinite values")
+    if int(size) != size or size < 1:
+        raise ValueError(f"size must be a positive integer, got {size!r}")
+    size = int(size)
+    if not 0.0 <= margin < 0.5:
+        raise ValueError(f"margin must lie in [0, 0.5), got {margin!r}")
+    if rotation is not None:
+        rot = np.asarray(rotation, dtype=np.float64)
+        if rot.shape != (3, 3) or not np.all(np.isfinite(rot)):
+            raise ValueError(f"rotation must be a finite 3x3 matrix, got shape {rot.shape}")
+        v = v @ rot.T
+
+    normals = np.zeros((size, size, 3), np.float32)
+    mask = np.zeros((size, size), bool)
+    if len(f) == 0:
+        return normals, mask
+    used = v[np.unique(f)]
+    lo, hi = used.min(axis=0), used.max(axis=0)
+    extent = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+    if not extent > 0.0:
+        raise ValueError("the mesh has no extent in the view plane")
+    scale = size * (1.0 - 2.0 * margin) / extent
+    centre = (lo + hi) / 2.0
+    # Screen coordinates: x to the right, y down (rows), depth toward the viewer.
+    sx = size / 2.0 + (v[:, 0] - centre[0]) * scale
+    sy = size / 2.0 - (v[:, 1] - centre[1]) * scale
+    sz = (v[:, 2] - centre[2]) * scale
+
+    # Per-corner shading normals (F, 3, 3): shared by all faces of a vertex unless creased.
+    cn = vertex_normals(v, f)[f] if crease_angle is None else corner_normals(v, f, crease_angle=crease_angle)
+    x0, x1, x2 = sx[f[:, 0]], sx[f[:, 1]], sx[f[:, 2]]
+    y0, y1, y2 = sy[f[:, 0]], sy[f[:, 1]], sy[f[:, 2]]
+    # Twice the signed screen area, in y-down coordinates: < 0 means counter-clockwise seen by the
+    # viewer, i.e. a face whose winding normal points toward +z.
+    area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    # Pixel index ranges whose centres (i + .5) can fall in the triangle's bounding box.
+    imin = np.maximum(np.ceil(np.minimum(np.minimum(x0, x1), x2) - 0.5), 0).astype(np.int64)
+    imax = np.minimum(np.floor(np.maximum(np.maximum(x0, x1), x2) - 0.5), size - 1).astype(np.int64)
+    jmin = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2) - 0.5), 0).astype(np.int64)
+    jmax = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2) - 0.5), size - 1).astype(np.int64)
+    bw, bh = imax - imin + 1, jmax - jmin + 1
+    live = (np.abs(area2) > 1e-12 * scale * scale) & (bw > 0) & (bh > 0)
+    tri = np.flatnonzero(live)
+    inv = np.zeros_like(area2)
+    inv[tri] = 1.0 / area2[tri]
+    # Barycentric weights are affine in the sample point: w_k = a_k x + b_k y + c_k.
+    a0, b0 = (y1 - y2) * inv, (x2 - x1) * inv
+    c0 = (x1 * y2 - x2 * y1) * inv
+    a1, b1 = (y2 - y0) * inv, (x0 - x2) * inv
+    c1 = (x2 * y0 - x0 * y2) * inv
+
+    zbuf = np.full(size * size, -np.inf)
+    win_tri = np.full(size * size, -1, np.int64)
+    win_w = np.zeros((size * size, 2))
+    # Work units: a triangle's bounding box, split into bands of rows when it alone would exceed the
+    # candidate budget (large triangles at large sizes), so that memory stays bounded.
+    band = np.maximum(CHUNK_CANDIDATES // bw[tri], 1)
+    nbands = -(-bh[tri] // band)
+    unit_tri = np.repeat(tri, nbands)
+    first_band = np.repeat(np.cumsum(nbands) - nbands, nbands)
+    k = np.arange(len(unit_tri)) - first_band
+    unit_j0 = jmin[unit_tri] + k * np.repeat(band, nbands)
+    unit_rows = np.minimum(np.repeat(band, nbands), jmax[unit_tri] + 1 - unit_j0)
+    counts = bw[unit_tri] * unit_rows
+    bounds = np.cumsum(counts)
+    start = 0
+    while start < len(unit_tri):
+        # Largest run of units whose candidates fit the budget (at least one unit).
+        base = bounds[start - 1] if start else 0
+        stop = max(int(np.searchsorted(bounds, base + CHUNK_CANDIDATES, side="right")), start + 1)
+        cnt = counts[start:stop]
+        t = np.repeat(unit_tri[start:stop], cnt)
+        local = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        w_t = bw[t]
+        ii = imin[t] + local % w_t
+        jj = np.repeat(unit_j0[start:stop], cnt) + local // w_t
+        px, py = ii + 0.5, jj + 0.5
+        w0 = a0[t] * px + b0[t] * py + c0[t]
+        w1 = a1[t] * px + b1[t] * py + c1[t]
+        w2 = 1.0 - w0 - w1
+        inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0)  # edges inclusive: no cracks between neighbours
+        t, w0, w1, w2 = t[inside], w0[inside], w1[inside], w2[inside]
+        pix = (jj * size + ii)[inside]
+        z = w0 * sz[f[t, 0]] + w1 * sz[f[t, 1]] + w2 * sz[f[t, 2]]  # affine in screen space (orthographic)
+        # Nearest sample of this chunk per pixel, then against the z-buffer.
+        order = np.lexsort((-z, pix))
+        ps = pix[order]
+        first = order[np.r_[True, ps[1:] != ps[:-1]]] if len(ps) else order
+        nearer = z[first] > zbuf[pix[first]]
+        sel = first[nearer]
+        p = pix[sel]
+        zbuf[p] = z[sel]
+        win_tri[p] = t[sel]
+        win_w[p, 0] = w0[sel]
+        win_w[p, 1] = w1[sel]
+        start = stop
+
+    covered = np.flatnonzero(win_tri >= 0)
+    t = win_tri[covered]
+    w0, w1 = win_w[covered, 0], win_w[covered, 1]
+    w2 = 1.0 - w0 - w1
+    n = w0[:, None] * cn[t, 0] + w1[:, None] * cn[t, 1] + w2[:, None] * cn[t, 2]
+    # Back-facing samples (seen from behind the winding): flip toward the viewer.
+    n[area2[t] > 0] *= -1.0
+    # Smooth normals can still lean slightly away at the silhouette: project them onto n_z = 0.
+    n[:, 2] = np.maximum(n[:, 2], 0.0)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    ok = length[:, 0] > 1e-12
+    n = np.where(ok[:, None], n / np.where(ok, length[:, 0], 1.0)[:, None], 0.0)
+    # A sample whose normals cancel (opposite windings meeting) gets the face's normal.
+    if not ok.all():
+        g = np.cross(v[f[t, 1]] - v[f[t, 0]], v[f[t, 2]] - v[f[t, 0]])[~ok]
+        g *= np.where(g[:, 2:3] < 0, -1.0, 1.0)
+        n[~ok] = g / np.linalg.norm(g, axis=1, keepdims=True)
+    normals.reshape(-1, 3)[covered] = n.astype(np.float32)
+    mask.reshape(-1)[covered] = True
+    return normals, mask
+
+
+def axis_rotation(axis: str | np.ndarray, degrees: float) -> np.ndarray:
+    """Right-handed rotation matrix about a view-space axis (``"x"``, ``"y"``, ``"z"`` or a 3-vector).
+
+    Parameters
+    ----------
+    axis : str or array_like
+    degrees : float
+
+    Returns
+    -------
+    numpy.ndarray
+        (3, 3) float64 with ``R @ v`` the rotated vector.
+    """
+    if isinstance(axis, str):
+        if axis not in ("x", "y", "z"):
+            raise ValueError(f"axis must be 'x', 'y', 'z' or a 3-vector, got {axis!r}")
+        a = np.eye(3)["xyz".index(axis)]
+    else:
+        a = np.asarray(axis, dtype=np.float64)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.linalg.norm(a) > 0:
+            raise ValueError(f"axis must be a non-zero finite 3-vector, got {axis!r}")
+        a = a / np.linalg.norm(a)
+    th = math.radians(degrees)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)  # Rodrigues
+
+
+__all__ = [
+    "load_mesh",
+    "rasterize_normals",
+    "demo_mesh",
+    "uv_sphere",
+    "vertex_normals",
+    "corner_normals",
+    "axis_rotation",
+]

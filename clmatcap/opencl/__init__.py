@@ -1,0 +1,1 @@
+"""OpenCL plumbing: device choice, one context per process, cached program builds."""
