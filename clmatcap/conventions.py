@@ -1,4 +1,12 @@
-"""The fixed geometric conventions, in numpy; ``kernels/common.h`` is their OpenCL twin.
+"""The fixed geometric conventions and the one sampler, in numpy; ``kernels/common.h`` is their OpenCL twin.
+
+Every module and test speaks this vocabulary: pixel ↔ normal (:func:`pixel_uv`,
+:func:`point_uv`, :func:`uv_normal`, :func:`normal_to_pixel`), warp
+(:func:`warp`, :func:`unwarp`), rotation (:func:`rotation_matrix`), bilinear
+lookup (:func:`bilinear`) and dual paraboloid addressing
+(:func:`texel_directions`, :func:`direction_to_paraboloid`,
+:func:`paraboloid_lookup`).  ``tests/test_conventions.py`` compiles
+common.h's helpers and checks them against these functions.
 
 View space: +x right, +y up, +z toward the viewer (e2).  A MatCap pixel
 (column i, row j) of a disk with centre (cx, cy) and radius r, in pixels, has
@@ -25,6 +33,7 @@ free guard band that keeps bilinear lookups seamless.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,8 +66,7 @@ def disk_uv(disk: Disk) -> tuple[np.ndarray, np.ndarray]:
     """Per-pixel (u, v) planes of shape (height, width), float64."""
     i = np.arange(disk.width, dtype=np.float64)
     j = np.arange(disk.height, dtype=np.float64)
-    u = (i[None, :] + 0.5 - disk.cx) / disk.r
-    v = (disk.cy - j[:, None] - 0.5) / disk.r
+    u, v = pixel_uv(i[None, :], j[:, None], disk)
     return np.broadcast_to(u, (disk.height, disk.width)), np.broadcast_to(v, (disk.height, disk.width))
 
 
@@ -73,11 +81,7 @@ def disk_normals(disk: Disk) -> tuple[np.ndarray, np.ndarray]:
 
     Cached per disk (every stage asks for them) and returned read-only.
     """
-    u, v = disk_uv(disk)
-    rho2 = u * u + v * v
-    mask = rho2 < 1.0
-    z = np.sqrt(np.clip(1.0 - rho2, 0.0, None))
-    n = np.stack([u, v, z], axis=-1) * mask[..., None]
+    n, mask = uv_normal(*disk_uv(disk))
     n.flags.writeable = False
     mask.flags.writeable = False
     return n, mask
@@ -120,15 +124,25 @@ def mu_of_nu(nu: float) -> float:
     return float(np.clip(1.0 - 0.3 * nu - 1.1 * nu * nu, 0.0, 1.0))
 
 
-def texel_directions(i: np.ndarray, j: np.ndarray, size: int) -> np.ndarray:
-    """Directions of texels (column i, row j) of the 2S × S dual paraboloid map, shape i.shape + (3,)."""
-    i, j = np.broadcast_arrays(np.asarray(i), np.asarray(j))
-    back = i >= size
-    s = (np.where(back, i - size, i) + 0.5) / size * 2.0 - 1.0
+def half_texel_directions(i, j, size: int, *, back) -> np.ndarray:
+    """Directions of texels (column i, row j) of one S × S half, shape i.shape + (3,).
+
+    ``i`` counts from the half's own left edge and may lie beyond it (i < 0 or
+    i ≥ S): the formula extends past the half's border, as the guard band does.
+    """
+    i, j, back = np.broadcast_arrays(np.asarray(i), np.asarray(j), np.asarray(back, dtype=bool))
+    s = (i + 0.5) / size * 2.0 - 1.0
     t = 1.0 - (j + 0.5) / size * 2.0
     q = s * s + t * t
     z = np.where(back, -1.0, 1.0) * (1.0 - q)
     return np.stack([2 * s, 2 * t, z], axis=-1) / (1.0 + q)[..., None]
+
+
+def texel_directions(i: np.ndarray, j: np.ndarray, size: int) -> np.ndarray:
+    """Directions of texels (column i, row j) of the 2S × S dual paraboloid map, shape i.shape + (3,)."""
+    i, j = np.broadcast_arrays(np.asarray(i), np.asarray(j))
+    back = i >= size
+    return half_texel_directions(np.where(back, i - size, i), j, size, back=back)
 
 
 def paraboloid_directions(size: int) -> np.ndarray:
@@ -160,6 +174,53 @@ def luminance(rgb: np.ndarray) -> np.ndarray:
 def pixel_uv(i, j, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
     """Disk coordinates (u, v) of pixel centres (column i, row j): the one pixel → normal formula."""
     return (np.asarray(i) + 0.5 - disk.cx) / disk.r, (disk.cy - np.asarray(j) - 0.5) / disk.r
+
+
+def point_uv(x, y, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
+    """Disk coordinates (u, v) of continuous pixel coordinates (x, y), inverse of :func:`normal_to_pixel`."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    return (x - disk.cx) / disk.r, (disk.cy - y) / disk.r
+
+
+def uv_normal(u, v) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (..., 3) of disk coordinates and whether they are in the disk (u² + v² < 1).
+
+    Outside the disk the normal is (0, 0, 0).
+    """
+    u, v = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
+    rho2 = u * u + v * v
+    inside = rho2 < 1.0
+    z = np.sqrt(np.clip(1.0 - rho2, 0.0, None))
+    return np.stack([u, v, z], axis=-1) * inside[..., None], inside
+
+
+def rotation_matrix(axis, degrees: float) -> np.ndarray:
+    """Right-handed rotation by ``degrees`` about ``axis`` (Rodrigues' formula).
+
+    Parameters
+    ----------
+    axis : {"x", "y", "z"} or array_like
+        A view-space axis name (any case) or a non-zero 3-vector.
+    degrees : float
+        Angle, degrees; positive turns counter-clockwise seen from the axis' tip.
+
+    Returns
+    -------
+    numpy.ndarray
+        (3, 3) float64 with ``R @ v`` the rotated vector.
+    """
+    if isinstance(axis, str):
+        named = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+        if axis.lower() not in named:
+            raise ValueError(f"axis must be x, y, z or a 3-vector, got {axis!r}")
+        axis = named[axis.lower()]
+    a = np.asarray(axis, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) == 0:
+        raise ValueError(f"axis must be a non-zero 3-vector, got {axis!r}")
+    a = a / np.linalg.norm(a)
+    t = math.radians(float(degrees))
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * (k @ k)
 
 
 def bilinear(
@@ -200,7 +261,12 @@ def bilinear(
     extra = (None,) * (image.ndim - 2)
     total = np.zeros(fx.shape + image.shape[2:])
     weight = np.zeros(fx.shape)
-    for di, dj, wt in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay), (1, 1, ax * ay)):
+    for di, dj, wt in (
+        (0, 0, (1 - ax) * (1 - ay)),
+        (1, 0, ax * (1 - ay)),
+        (0, 1, (1 - ax) * ay),
+        (1, 1, ax * ay),
+    ):
         i, j = i0 + di, j0 + dj
         inside = (i >= 0) & (i < w) & (j >= 0) & (j < h)
         ic, jc = np.clip(i, 0, w - 1), np.clip(j, 0, h - 1)
@@ -215,3 +281,38 @@ def bilinear(
     valid = weight > 0.0
     total /= np.where(valid, weight, 1.0)[(...,) + extra]
     return total, valid
+
+
+def paraboloid_lookup(pmap: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Seamless bilinear lookup of unit directions in a 2S × S dual paraboloid map (float64).
+
+    z ≥ 0 reads the front half, z < 0 the back half, each with :func:`bilinear`
+    clamped to that half: near the half's circle the taps fall on guard-band
+    texels (s² + t² > 1), which hold the directions just across the seam, so
+    the interpolation is continuous there.  ``lookup`` in ``kernels/render.cl``
+    is the OpenCL twin.
+
+    Parameters
+    ----------
+    pmap : numpy.ndarray
+        (S, 2S) or (S, 2S, C) map.
+    omega : array_like
+        (..., 3) unit directions.
+
+    Returns
+    -------
+    numpy.ndarray
+        (...,) or (..., C) float64 values.
+    """
+    pmap = np.asarray(pmap)
+    size = pmap.shape[0]
+    if pmap.ndim < 2 or pmap.shape[1] != 2 * size:
+        raise ValueError(f"a dual paraboloid map has shape (S, 2S[, C]), got {pmap.shape}")
+    omega = np.asarray(omega, dtype=np.float64)
+    px, py = direction_to_paraboloid(omega, size)
+    front = omega[..., 2] >= 0
+    out = np.empty(front.shape + pmap.shape[2:])
+    back = ~front
+    out[front] = bilinear(pmap[:, :size], px[front], py[front])
+    out[back] = bilinear(pmap[:, size:], px[back] - size, py[back])
+    return out

@@ -7,9 +7,9 @@
  * over the source texels e of BOTH halves (so the blur is seamless) whose
  * centre direction e = (gx, gy, gz)[e] is within the cut-off angle c of d:
  * chord^2 |d - e|^2 <= c2cut.  w = exp(-gamma^2 / (2 v)), gamma the angle
- * between d and e (the Gaussian in angle of clmatcap.synth), gamma^2 from
- * the squared chord by Cephes' acos split and exp by 2^n 2^f, all inlined
- * polynomials on float8 (no OpenCL built-ins in the loop, see STYLE.md).
+ * between d and e (the Gaussian in angle of clmatcap.validation.synth), gamma^2
+ * from the squared chord by Cephes' acos split and exp by common.h's exp_neg8,
+ * all inlined polynomials on float8 (no OpenCL built-ins in the loop, STYLE.md).
  *
  * Only the bounding box of the cap's image in each half is visited: a half
  * is the stereographic projection from the opposite pole, which maps the cap
@@ -29,25 +29,11 @@
  */
 #include "common.h"
 
-typedef float8 f8;
-typedef int8 i8;
-
 /* asin(x) / x - 1 as a polynomial in z = x^2 for |x| <= 1/2: Cephes' asinf. */
 inline f8 asin_poly(f8 z)
 {
     return ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z
              + 7.4953002686e-2f) * z + 1.6666752422e-1f) * z;
-}
-
-/* sqrt by three Newton steps on 1/sqrt from the bit-level first guess (no
- * vector built-ins here: they are out-of-line calls on PoCL); 0 -> 0. */
-inline f8 sqrt8(f8 z)
-{
-    f8 r = as_float8((i8)0x5f3759df - (as_int8(z) >> 1));
-    r = r * (1.5f - 0.5f * z * r * r);
-    r = r * (1.5f - 0.5f * z * r * r);
-    r = r * (1.5f - 0.5f * z * r * r);
-    return z * r;
 }
 
 /* gamma^2 for the squared chord c2 = |d - e|^2 = 2 - 2 cos(gamma), by Cephes'
@@ -70,24 +56,6 @@ inline f8 angle2(f8 c2, int wide)
         g2 = x > 0.5f ? g2 : g * g;
     }
     return g2;
-}
-
-/* exp(x) for x <= 0: 2^n 2^f with n = round(x log2 e) (by the 1.5 2^23 magic
- * number), |f| <= 1/2, and the degree-6 Taylor polynomial of 2^f (~1e-7
- * relative); 0 below 2^-125. */
-inline f8 exp_neg(f8 x)
-{
-    f8 t = x * 1.4426950408889634f;
-    i8 under = t < -125.0f;
-    t = under ? -125.0f : t;
-    f8 big = t + 12582912.0f;
-    i8 n = as_int8(big) - 0x4b400000;
-    f8 f = t - (big - 12582912.0f);
-    f8 g = f * 0.6931471805599453f;
-    f8 p = 1.0f + g * (1.0f + g * (0.5f + g * (1.6666666666666666e-1f + g * (4.1666666666666664e-2f
-           + g * (8.333333333333333e-3f + g * 1.388888888888889e-3f)))));
-    f8 scale = as_float8((n + 127) << 23);
-    return under ? 0.0f : p * scale;
 }
 
 /* Inclusive texel box (i0, i1, j0, j1) of a half holding every texel centre
@@ -131,13 +99,13 @@ __kernel void blur_directions(__global const float4 *out_dirs, const int n_out,
     if (k >= n_out) return;
     float4 d = out_dirs[k];
     float rho = sqrt_f(d.x * d.x + d.y * d.y);
-    float ax = rho > 0.0f ? d.x / rho : 1.0f, ay = rho > 0.0f ? d.y / rho : 0.0f;
+    float2 az = azimuth(d.xyz);
     int wide = c2cut > 1.0f;
     f8 a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, a3 = 0.0f, an = 0.0f;
     for (int hb = 0; hb < 2; ++hb) {
         /* front: pole +z, alpha = theta; back: pole -z, alpha = pi - theta */
         float ca = hb ? -d.z : d.z;
-        int4 box = cap_box(ca, rho, ax, ay, cos_cut, sin_cut, size);
+        int4 box = cap_box(ca, rho, az.x, az.y, cos_cut, sin_cut, size);
         int last = box.y >> 3;
         for (int j = box.z; j <= box.w; ++j) {
             int row = (hb * size + j) * stride8;
@@ -145,7 +113,7 @@ __kernel void blur_directions(__global const float4 *out_dirs, const int n_out,
                 int e = row + i;
                 f8 dx = gx[e] - d.x, dy = gy[e] - d.y, dz = gz[e] - d.z;
                 f8 c2 = dx * dx + dy * dy + dz * dz;
-                f8 w = exp_neg(-angle2(c2, wide) * inv_two_var);
+                f8 w = exp_neg8(angle2(c2, wide) * inv_two_var);
                 w = c2 <= c2cut ? w : 0.0f;
                 a0 += w * v0[e];
                 a1 += w * v1[e];

@@ -5,7 +5,7 @@
  *            `sphere` is 1 (a MatCap in the input's pixel convention), else
  *            read from `normals` (H x W x 3, renormalised) where `mask` is 1
  *   per layer L (low, high):
- *     omega  = warp(n, mu_L): elevation (1 + mu) theta, azimuth of n
+ *     omega  = warp_normal(n, mu_L) (common.h): elevation (1 + mu) theta, azimuth of n
  *     omega' = Q_L^-1 omega  (a light seen at d is seen at Q d afterwards)
  *     value  = seamless bilinear lookup of omega' in the layer's map
  *     energy = intensity_L * (alpha0_L + H_L(theta))   (Fig. 2, m0 = 0)
@@ -13,9 +13,10 @@
  *   out(i, j) = (colour, 1); pixels outside the sphere or the mask are 0.
  *
  * Inputs: the two dual paraboloid maps (S_L x 2S_L x 3 float32 each), the
- * per-layer parameters (PARAMS floats each, laid out as in clmatcap/render.py:
- * mu, Q^-1 row-major (9), alpha0 (3), intensity, silhouette on, theta0, m1,
- * alpha1), optional screen-space multipliers (H x W x 3, used when has_tex_L).
+ * per-layer parameters (PARAMS floats each: mu, Q^-1 row-major (9), alpha0
+ * (3), intensity, silhouette on, theta0, m1, alpha1, at the P_* indices that
+ * clmatcap/edit/render.py passes as build options), optional screen-space
+ * multipliers (H x W x 3, used when has_tex_L).
  * Output: H x W x 4 float32 linear RGBA.
  *
  * Lookup: z >= 0 reads the front half, z < 0 the back half; the four taps are
@@ -27,20 +28,12 @@
  */
 #include "common.h"
 
-#define PARAMS 20
-
-/* warp with slope mu, elevation from atan2 (acos loses precision near the pole) */
-inline float3 warp_precise(float3 n, float mu, float *theta_out)
-{
-    float rho = sqrt_f(n.x * n.x + n.y * n.y);
-    float theta = atan2(rho, n.z);
-    *theta_out = theta;
-    float tw = (1.0f + mu) * theta;
-    float s = sin(tw), c = cos(tw);
-    float cp = rho > 0.0f ? n.x / rho : 1.0f;
-    float sp = rho > 0.0f ? n.y / rho : 0.0f;
-    return (float3)(s * cp, s * sp, c);
-}
+/* The layout of one layer's parameter block, from clmatcap/edit/render.py
+ * (PARAM_DEFINES): build options, never defaults here. */
+#if !defined(PARAMS) || !defined(P_MU) || !defined(P_QINV) || !defined(P_ALPHA0) || !defined(P_INTENSITY) \
+    || !defined(P_SILHOUETTE) || !defined(P_THETA0) || !defined(P_M1) || !defined(P_ALPHA1)
+#error "render.cl needs PARAMS and the P_* indices as build options (clmatcap.edit.render.PARAM_DEFINES)"
+#endif
 
 inline float3 texel(__global const float *pmap, int size, int offset, int ix, int iy)
 {
@@ -50,18 +43,18 @@ inline float3 texel(__global const float *pmap, int size, int offset, int ix, in
     return (float3)(pmap[k], pmap[k + 1], pmap[k + 2]);
 }
 
+/* conventions.paraboloid_lookup: bilinear in the direction's own half, taps
+ * clamped to it (the guard band makes that seamless). */
 inline float3 lookup(__global const float *pmap, int size, float3 d)
 {
-    int front = d.z >= 0.0f;
-    float denom = front ? 1.0f + d.z : 1.0f - d.z;
-    float fs = (float)size;
-    float x = (d.x / denom + 1.0f) * 0.5f * fs - 0.5f;
-    float y = (1.0f - d.y / denom) * 0.5f * fs - 0.5f;
+    float2 p = direction_to_paraboloid(d, size);
+    int offset = d.z >= 0.0f ? 0 : size;
+    float x = p.x - (float)offset - 0.5f;
+    float y = p.y - 0.5f;
     /* x, y >= -0.5 (|s|, |t| <= 1 on a half): truncation of x + 1 is floor + 1 */
     float xf = (float)(int)(x + 1.0f) - 1.0f, yf = (float)(int)(y + 1.0f) - 1.0f;
     float fx = x - xf, fy = y - yf;
     int x0 = (int)xf, y0 = (int)yf;
-    int offset = front ? 0 : size;
     float3 a = texel(pmap, size, offset, x0, y0);
     float3 b = texel(pmap, size, offset, x0 + 1, y0);
     float3 c = texel(pmap, size, offset, x0, y0 + 1);
@@ -86,12 +79,14 @@ inline float hermite(float theta, float theta0, float m1, float alpha1)
 inline float3 shade_layer(__global const float *pmap, int size, __global const float *p, float3 n)
 {
     float theta;
-    float3 w = warp_precise(n, p[0], &theta);
-    float3 q = (float3)(p[1] * w.x + p[2] * w.y + p[3] * w.z,
-                        p[4] * w.x + p[5] * w.y + p[6] * w.z,
-                        p[7] * w.x + p[8] * w.y + p[9] * w.z);
-    float h = p[14] > 0.0f ? hermite(theta, p[15], p[16], p[17]) : 0.0f;
-    float3 energy = (float3)(p[10] + h, p[11] + h, p[12] + h) * p[13];
+    float3 w = warp_normal(n, p[P_MU], &theta);
+    __global const float *qi = p + P_QINV;   /* Q^-1, row-major */
+    float3 q = (float3)(qi[0] * w.x + qi[1] * w.y + qi[2] * w.z,
+                        qi[3] * w.x + qi[4] * w.y + qi[5] * w.z,
+                        qi[6] * w.x + qi[7] * w.y + qi[8] * w.z);
+    float h = p[P_SILHOUETTE] > 0.0f ? hermite(theta, p[P_THETA0], p[P_M1], p[P_ALPHA1]) : 0.0f;
+    __global const float *a0 = p + P_ALPHA0;
+    float3 energy = (float3)(a0[0] + h, a0[1] + h, a0[2] + h) * p[P_INTENSITY];
     return lookup(pmap, size, q) * energy;
 }
 

@@ -1,4 +1,8 @@
-"""The installed package finds its kernels and schema (checked on a non-editable install, as CI makes)."""
+"""The installed package finds its kernels and schemas (checked on a non-editable install, as CI makes).
+
+The expected files are listed from the checkout (every file of ``kernels/``, every schema of
+``clmatcap/format/schemas/``, every other data file of the package), so a new one cannot be forgotten.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ import clmatcap
 from clmatcap.opencl.device import kernel_dir
 
 REPO = Path(__file__).resolve().parent.parent
+IGNORED_SUFFIXES = {".py", ".pyc", ".pyo"}
 
 
 def _editable() -> bool:
@@ -19,9 +24,34 @@ def _editable() -> bool:
     return bool(text and json.loads(text).get("dir_info", {}).get("editable"))
 
 
+def repo_kernels() -> list[str]:
+    """Every kernel source and header of the checkout, by name."""
+    return sorted(p.name for p in (REPO / "kernels").iterdir() if p.is_file())
+
+
+def repo_package_data() -> list[str]:
+    """Every non-Python file of the checkout's package, as a path inside the wheel (``clmatcap/...``)."""
+    package = REPO / "clmatcap"
+    return sorted(
+        p.relative_to(REPO).as_posix()
+        for p in package.rglob("*")
+        if p.is_file() and p.suffix not in IGNORED_SUFFIXES and "__pycache__" not in p.parts
+    )
+
+
+def test_the_checkout_has_what_the_wheel_must_ship():
+    kernels = repo_kernels()
+    assert {"common.h", "separate.cl", "signatures.cl", "paraboloid.cl", "render.cl", "blur.cl"} <= set(
+        kernels
+    )
+    schemas = [p for p in repo_package_data() if p.startswith("clmatcap/format/schemas/")]
+    assert "clmatcap/format/schemas/decomposition-1.schema.json" in schemas
+    assert "clmatcap/format/schemas/report-1.schema.json" in schemas
+
+
 def test_every_kernel_source_is_found():
     folder = kernel_dir()
-    for name in ("common.h", "separate.cl", "signatures.cl", "paraboloid.cl"):
+    for name in repo_kernels():
         assert (folder / name).is_file(), name
 
 
@@ -29,19 +59,15 @@ def test_every_kernel_source_is_found():
     _editable(),
     reason="editable development install: the wheel layout is checked on CI's non-editable install",
 )
-def test_non_editable_install_ships_kernels_and_schema():
+def test_non_editable_install_ships_kernels_and_schemas():
     package = Path(clmatcap.__file__).resolve().parent
     assert package != REPO / "clmatcap" and "site-packages" in package.parts, (
         f"tests imported the checkout ({package}), not the installed package"
     )
     assert kernel_dir() == package / "kernels"
     files = {str(f) for f in metadata.distribution("clmatcap").files or []}
-    for name in (
-        "kernels/common.h",
-        "kernels/separate.cl",
-        "kernels/signatures.cl",
-        "kernels/paraboloid.cl",
-        "schemas/decomposition-1.schema.json",
-        "schemas/report-1.schema.json",
-    ):
-        assert f"clmatcap/{name}" in files, name
+    missing = [
+        f"clmatcap/kernels/{name}" for name in repo_kernels() if f"clmatcap/kernels/{name}" not in files
+    ]
+    missing += [name for name in repo_package_data() if name not in files]
+    assert not missing, f"the wheel lacks {missing}"

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from clmatcap import conventions
-from clmatcap.edit.blur import sample, texel_solid_angles
+from clmatcap.conventions import paraboloid_lookup as sample
+from clmatcap.edit.blur import texel_solid_angles
 from clmatcap.edit.paint import (
     paint_gaussian,
     place_bitmap,
@@ -91,7 +92,10 @@ def test_place_bitmap_replaces_and_orients():
     base = np.full((S, 2 * S, 3), 5.0, np.float32)
     out = place_bitmap(base, image, direction=d, angular_size=0.8, nu=0.0)
     right, up, _ = tangent_frame(d)
-    look = lambda a, b: sample(out, _unit(d + a * right + b * up))
+
+    def look(a, b):
+        return sample(out, _unit(d + a * right + b * up))
+
     assert np.allclose(look(0.2, 0.0), [0, 1, 0], atol=0.05)  # right of centre: green
     assert np.allclose(look(-0.2, 0.0), [1, 0, 0], atol=0.05)  # left: red
     assert np.allclose(look(0.0, 0.5), [5, 5, 5], atol=1e-4)  # above the image: untouched

@@ -73,6 +73,29 @@ def test_outside_disk_takes_no_part(ctx):
     np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("size", [29, 40])
+def test_untrusted_pixels_make_their_texels_unknown(ctx, size):
+    """A texel whose lookup touches an untrusted pixel is unknown, in the kernel as in the reference."""
+    disk = DISKS["margin80x70"]
+    comp = component_for(disk, seed=2)
+    u, v = conventions.disk_uv(disk)
+    rho = np.hypot(u, v)
+    untrusted = (rho > 0.45) & (rho < 0.55) & conventions.disk_mask(disk)
+    pmap, known = unwarp_to_paraboloid(ctx, comp, disk, mu=0.4, size=size, untrusted=untrusted)
+    ref, ref_known = unwarp_reference(comp, disk, mu=0.4, size=size, untrusted=untrusted)
+    clean, clean_known = unwarp_to_paraboloid(ctx, comp, disk, mu=0.4, size=size)
+    np.testing.assert_array_equal(known, ref_known)
+    assert np.abs(pmap - ref).max() <= KERNEL_TOL
+    lost = clean_known & ~known
+    assert lost.sum() > size  # a whole ring of texels went unknown ...
+    assert not (known & ~clean_known).any()  # ... and none became known
+    assert (pmap[lost] == 0).all() and np.isfinite(pmap).all()
+    # Those texels look up the untrusted ring: their normals sit at rho within a pixel of it.
+    n, _ = conventions.unwarp(conventions.paraboloid_directions(size), 0.4)
+    ring = np.hypot(n[..., 0], n[..., 1])[lost]
+    assert (np.abs(ring - 0.5) < 0.05 + 2.0 / disk.r).all()
+
+
 # --- conventions: known directions, known texels --------------------------------------------
 
 

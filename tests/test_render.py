@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from clmatcap.cli.main import main
-from clmatcap.conventions import Disk, paraboloid_directions
+from clmatcap.conventions import Disk, paraboloid_directions, paraboloid_lookup, rotation_matrix
 from clmatcap.decompose.pipeline import decompose, matcap_from_array, write_outputs
-from clmatcap.edit.appearance import Appearance, Layer, lookup_reference, rotation_matrix
+from clmatcap.edit.appearance import Appearance, Layer
 from clmatcap.edit.render import render_normals, render_reference, render_sphere, sphere_normals
 from clmatcap.io.images import read_exr, read_matcap
 from clmatcap.validation.groundtruth import inner_disk, psnr_srgb
@@ -95,7 +95,7 @@ def test_lookup_is_seamless_across_the_front_back_border(ctx):
             [np.cos(phi) * np.sqrt(1 - eps**2), np.sin(phi) * np.sqrt(1 - eps**2), np.full_like(phi, eps)], -1
         )
         back = front * np.array([1.0, 1.0, -1.0])
-        a, b = lookup_reference(pmap, front), lookup_reference(pmap, back)
+        a, b = paraboloid_lookup(pmap, front), paraboloid_lookup(pmap, back)
         # continuity: the jump across the seam is of the order of the field's change over 2 eps
         assert np.abs(a - b).max() < 0.02 + 0.7 * eps
         # and both are the field (bilinear error of a smooth field, and clamping at the 4 extreme points)
@@ -222,7 +222,7 @@ def test_cli_render_edits_mesh_and_errors(ctx, demo_sidecar, tmp_path, capsys):
     with pytest.raises(SystemExit) as ex:
         main(["render", str(sidecar), "-o", str(tmp_path / "x.png"), "--edit", str(edits)])
     assert ex.value.code == 2
-    assert "edit 0 (rotate): field 'axis'" in capsys.readouterr().err
+    assert "edit 1 (rotate): field 'axis'" in capsys.readouterr().err
     with pytest.raises(SystemExit) as ex:
         main(["render", str(sidecar), "-o", str(tmp_path / "x.png"), "--rotate", "y"])
     assert ex.value.code == 2

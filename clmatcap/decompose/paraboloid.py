@@ -31,12 +31,20 @@ import pyopencl as cl
 
 from clmatcap import conventions
 from clmatcap.conventions import Disk
-from clmatcap.opencl.device import get_program, get_queue, round_up, to_device
+from clmatcap.opencl.device import (
+    F8_LANES,
+    disk_args,
+    get_kernel,
+    get_queue,
+    host_buffer,
+    read_back,
+    round_up,
+)
 
 log = logging.getLogger(__name__)
 
-#: Work-group shape of the unwarp kernel (texel columns, texel rows).
-LOCAL_SIZE = (16, 8)
+#: Work-group shape of the unwarp kernel (work items of eight texels along a row, texel rows).
+LOCAL_SIZE = (8, 8)
 
 
 def _check(component: np.ndarray, disk: Disk, mu: float, size: int) -> np.ndarray:
@@ -54,26 +62,40 @@ def _check(component: np.ndarray, disk: Disk, mu: float, size: int) -> np.ndarra
         raise ValueError(f"mu must lie in [0, 1] (µ(ν) is clamped so), got {mu}")
     if int(size) != size or size < 1:
         raise ValueError(f"paraboloid size must be a positive integer, got {size}")
+    return component
+
+
+def _prepare(component: np.ndarray, disk: Disk, untrusted: np.ndarray | None, *, planar: bool) -> np.ndarray:
+    """The component in float32, 0 outside the disk and NaN on untrusted pixels.
+
+    Pixels outside the disk take no part: zeroing them keeps a tap weighted 0
+    from multiplying whatever they held (NaN included).  Untrusted pixels
+    become NaN, so any texel whose lookup touches one comes out non-finite and
+    is made unknown.  ``planar`` gives the (3, H, W) layout of the kernel,
+    else (H, W, 3).
+    """
     inside = conventions.disk_mask(disk)
-    if not np.isfinite(component[inside]).all():
+    if planar:
+        out = np.zeros((3, disk.height, disk.width), np.float32)
+        np.copyto(out, component.transpose(2, 0, 1), casting="unsafe", where=inside[None])
+    else:
+        out = np.zeros((disk.height, disk.width, 3), np.float32)
+        np.copyto(out, component, casting="unsafe", where=inside[..., None])
+    if not np.isfinite(out).all():
         raise ValueError("component has non-finite values inside the disk")
-    # Pixels outside the disk take no part: zero them so that a tap weighted 0
-    # never multiplies whatever they held (NaN included).
-    return np.where(inside[..., None], component, 0.0).astype(np.float32)
+    if untrusted is not None:
+        untrusted = np.asarray(untrusted, bool)
+        if untrusted.any():
+            if planar:
+                out[:, untrusted] = np.nan
+            else:
+                out[untrusted] = np.nan
+    return out
 
 
 def blind_spot_zmin(mu: float) -> float:
     """The z below which directions are in the blind spot: θ_ω / (1 + µ) > π/2 ⇔ ω_z < -sin(µπ/2)."""
     return -float(np.sin(mu * np.pi / 2.0))
-
-
-def _poison(component: np.ndarray, untrusted: np.ndarray | None) -> np.ndarray:
-    """Untrusted pixels become NaN, so any texel whose lookup touches one comes out non-finite."""
-    if untrusted is None or not np.any(untrusted):
-        return component
-    out = component.copy()
-    out[np.asarray(untrusted, bool)] = np.nan
-    return out
 
 
 def _unknown_where_poisoned(pmap: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -122,36 +144,32 @@ def unwarp_to_paraboloid(
         False on the blind spot and on texels whose lookup found no pixel of
         the disk; :func:`clmatcap.decompose.inpaint.inpaint_blind_spot` fills them.
     """
-    component = _poison(_check(component, disk, mu, size), untrusted)
+    planar = _prepare(_check(component, disk, mu, size), disk, untrusted, planar=True)
     size = int(size)
+    stride8 = -(-2 * size // F8_LANES)  # work items per map row, F8_LANES texels each
     queue = get_queue(ctx)
-    program = get_program(ctx, "paraboloid")
-    src = to_device(queue, component)
-    pmap = np.empty((size, 2 * size, 3), np.float32)
-    known = np.empty((size, 2 * size), np.uint8)
-    mf = cl.mem_flags
-    pmap_buf = cl.Buffer(ctx, mf.WRITE_ONLY, pmap.nbytes)
-    known_buf = cl.Buffer(ctx, mf.WRITE_ONLY, known.nbytes)
-    kernel = cl.Kernel(program, "unwarp_paraboloid")
-    kernel.set_args(
+    # Host buffers: on the CPU device the kernel reads and writes these arrays in place.
+    pmap = np.empty((size, F8_LANES * stride8, 3), np.float32)
+    known = np.empty((size, F8_LANES * stride8), np.uint8)
+    src = host_buffer(ctx, planar)
+    pmap_buf, known_buf = host_buffer(ctx, pmap, write=True), host_buffer(ctx, known, write=True)
+    get_kernel(ctx, "paraboloid", "unwarp_paraboloid")(
+        queue,
+        (round_up(stride8, LOCAL_SIZE[0]), round_up(size, LOCAL_SIZE[1])),
+        LOCAL_SIZE,
         src,
-        np.int32(disk.width),
-        np.int32(disk.height),
-        np.float32(disk.cx),
-        np.float32(disk.cy),
-        np.float32(disk.r),
+        *disk_args(disk),
         np.int32(size),
         np.float32(mu),
         np.float32(blind_spot_zmin(mu)),
+        np.int32(stride8),
         pmap_buf,
         known_buf,
     )
-    global_size = (round_up(2 * size, LOCAL_SIZE[0]), round_up(size, LOCAL_SIZE[1]))
-    cl.enqueue_nd_range_kernel(queue, kernel, global_size, LOCAL_SIZE)
-    cl.enqueue_copy(queue, pmap, pmap_buf)
-    cl.enqueue_copy(queue, known, known_buf)
-    queue.finish()
-    pmap, known = _unknown_where_poisoned(pmap, known.astype(bool))
+    read_back(queue, (pmap_buf, pmap), (known_buf, known))
+    known = known.view(bool)
+    if pmap.shape[1] != 2 * size:  # rows padded to a multiple of F8_LANES texels
+        pmap, known = np.ascontiguousarray(pmap[:, : 2 * size]), np.ascontiguousarray(known[:, : 2 * size])
     log.debug("unwarped S=%d mu=%.4f: %d of %d texels unknown", size, mu, int((~known).sum()), known.size)
     return pmap, known
 
@@ -163,33 +181,15 @@ def unwarp_reference(
 
     Written directly with :mod:`clmatcap.conventions`: texel directions,
     ``unwarp`` for the normal and the blind spot, ``normal_to_pixel`` and
-    ``disk_mask`` for the lookup.  Same parameters and returns (pmap in
+    ``bilinear`` over the disk's pixels for the lookup.  Same parameters and returns (pmap in
     float64).
     """
-    component = _poison(_check(component, disk, mu, size), untrusted)
+    component = _prepare(_check(component, disk, mu, size), disk, untrusted, planar=False)
     size = int(size)
     omega = conventions.paraboloid_directions(size)
     n, seen = conventions.unwarp(omega, mu)
     px, py = conventions.normal_to_pixel(n, disk)
-    x, y = px - 0.5, py - 0.5
-    i0, j0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    ax, ay = x - i0, y - j0
-    inside = conventions.disk_mask(disk)
-    value = np.zeros(omega.shape, np.float64)
-    wsum = np.zeros(omega.shape[:2], np.float64)
-    for di, dj, weight in (
-        (0, 0, (1 - ax) * (1 - ay)),
-        (1, 0, ax * (1 - ay)),
-        (0, 1, (1 - ax) * ay),
-        (1, 1, ax * ay),
-    ):
-        ii, jj = i0 + di, j0 + dj
-        ok = (ii >= 0) & (jj >= 0) & (ii < disk.width) & (jj < disk.height)
-        ic, jc = np.clip(ii, 0, disk.width - 1), np.clip(jj, 0, disk.height - 1)
-        w = np.where(ok & inside[jc, ic] & seen, weight, 0.0)
-        value += w[..., None] * component[jc, ic].astype(np.float64)
-        wsum += w
-    known = wsum > 0
-    value[known] /= wsum[known][:, None]
+    value, found = conventions.bilinear(component, px, py, usable=conventions.disk_mask(disk))
+    known = found & seen
     value[~known] = 0.0
     return _unknown_where_poisoned(value, known)

@@ -48,10 +48,6 @@ Cut-off and cost
     σ ≥ 3 working texels: against the full-resolution sum the difference is
     0.4 % of the peak for a sharp light (S = 128, v = 0.05) and less on
     smooth maps.  Pass ``texels_per_sigma=None`` for the full-resolution sum.
-
-    Measured on PoCL here (2 cores, other jobs running): S = 256 in
-    0.39-0.47 s (v = 0.01, S_w = 128) and 0.23-0.29 s (v = 0.1, S_w = 64);
-    S = 512 in 0.46-0.54 s and 0.26-0.35 s; the kernel is ~90 % of it.
 """
 
 from __future__ import annotations
@@ -62,9 +58,10 @@ import math
 
 import numpy as np
 import pyopencl as cl
+import pyopencl.array as cl_array
 
 from clmatcap import conventions
-from clmatcap.opencl.device import get_program, get_queue, round_up, to_device
+from clmatcap.opencl.device import F8_LANES, get_kernel, get_queue, round_up
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +150,10 @@ def _downsample(pmap: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray]:
         return pmap.astype(np.float64), np.array(omega)
     work = size // factor
     c = pmap.shape[2]
-    blocks = lambda a: a.reshape(work, factor, 2 * work, factor, *a.shape[2:]).sum(axis=(1, 3))
+
+    def blocks(a: np.ndarray) -> np.ndarray:
+        return a.reshape(work, factor, 2 * work, factor, *a.shape[2:]).sum(axis=(1, 3))
+
     weight = blocks(omega)
     total = blocks(pmap.astype(np.float64) * omega[..., None])
     value = np.divide(
@@ -169,14 +169,9 @@ PAD = 2
 def _padded_directions(work: int) -> np.ndarray:
     """Directions of the working grid plus PAD rings beyond each half's border, (2, S_w+2PAD, S_w+2PAD, 3)."""
     k = np.arange(-PAD, work + PAD, dtype=np.float64)
-    s = (k[None, :] + 0.5) / work * 2.0 - 1.0
-    t = 1.0 - (k[:, None] + 0.5) / work * 2.0
-    s, t = np.broadcast_arrays(s, t)
-    q = s * s + t * t
-    dirs = []
-    for sign in (1.0, -1.0):
-        dirs.append(np.stack([2 * s, 2 * t, sign * (1.0 - q)], axis=-1) / (1.0 + q)[..., None])
-    return np.stack(dirs)
+    return np.stack(
+        [conventions.half_texel_directions(k[None, :], k[:, None], work, back=back) for back in (False, True)]
+    )
 
 
 def _catmull_rom(t: np.ndarray) -> np.ndarray:
@@ -217,15 +212,17 @@ def _run_kernel(
 ) -> tuple[np.ndarray, np.ndarray]:
     """acc (n, 4) and norm (n,) of the kernel at directions ``dirs`` (n, 3)."""
     queue = get_queue(ctx)
-    program = get_program(ctx, "blur")
     n = dirs.shape[0]
     out_dirs = np.zeros((n, 4), np.float32)
     out_dirs[:, :3] = dirs
     # Structure of arrays, (half, row, texel) with rows padded to a multiple of
     # 8 texels of zero solid angle: the kernel's inner loop runs on float8.
-    stride = round_up(work, 8)
+    stride = round_up(work, F8_LANES)
     planes = np.zeros((8, 2, work, stride), np.float32)
-    split = lambda a: np.stack([a[:, :work], a[:, work:]])
+
+    def split(a: np.ndarray) -> np.ndarray:
+        return np.stack([a[:, :work], a[:, work:]])
+
     src_dirs = conventions.paraboloid_directions(work)
     for axis in range(3):
         planes[axis, :, :, :work] = split(src_dirs[..., axis])
@@ -233,32 +230,26 @@ def _run_kernel(
     for channel in range(value.shape[2]):
         planes[4 + channel, :, :, :work] = split(value[..., channel] * weight)
     angle, c2cut = _cut(variance, work, cutoff)
-    mf = cl.mem_flags
-    acc = np.empty((n, 4), np.float32)
-    norm = np.empty(n, np.float32)
-    acc_buf = cl.Buffer(ctx, mf.WRITE_ONLY, acc.nbytes)
-    norm_buf = cl.Buffer(ctx, mf.WRITE_ONLY, norm.nbytes)
-    # Keep the buffers referenced until the kernel has run.
-    buffers = [to_device(queue, out_dirs)] + [to_device(queue, plane) for plane in planes]
-    kernel = cl.Kernel(program, "blur_directions")
-    kernel.set_args(
-        buffers[0],
+    acc = cl_array.empty(queue, (n, 4), np.float32)
+    norm = cl_array.empty(queue, (n,), np.float32)
+    inputs = [cl_array.to_device(queue, out_dirs)] + [cl_array.to_device(queue, plane) for plane in planes]
+    get_kernel(ctx, "blur", "blur_directions")(
+        queue,
+        (round_up(n, LOCAL_SIZE),),
+        (LOCAL_SIZE,),
+        inputs[0].data,
         np.int32(n),
-        *buffers[1:],
+        *(a.data for a in inputs[1:]),
         np.int32(work),
-        np.int32(stride // 8),
+        np.int32(stride // F8_LANES),
         np.float32(0.5 / variance),
         np.float32(c2cut),
         np.float32(math.cos(angle)),
         np.float32(math.sin(angle)),
-        acc_buf,
-        norm_buf,
+        acc.data,
+        norm.data,
     )
-    cl.enqueue_nd_range_kernel(queue, kernel, (round_up(n, LOCAL_SIZE),), (LOCAL_SIZE,))
-    cl.enqueue_copy(queue, acc, acc_buf)
-    cl.enqueue_copy(queue, norm, norm_buf)
-    queue.finish()
-    return acc, norm
+    return acc.get(), norm.get()
 
 
 def blur_paraboloid(
@@ -361,33 +352,3 @@ def integrate(pmap: np.ndarray) -> np.ndarray:
     """Solid-angle-weighted integral of a map over the sphere, per channel (energy)."""
     pmap = np.asarray(pmap, dtype=np.float64)
     return np.tensordot(texel_solid_angles(pmap.shape[0]), pmap, axes=([0, 1], [0, 1]))
-
-
-def sample(pmap: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Bilinear, seamless lookup of directions ``omega`` (..., 3) in a dual paraboloid map.
-
-    Each direction is looked up in its own half (z ≥ 0 front); the guard band
-    supplies the taps beyond the unit circle, and coordinates are clamped to
-    the half.
-    """
-    pmap = np.asarray(pmap)
-    size = pmap.shape[0]
-    omega = np.asarray(omega, dtype=np.float64)
-    shape = omega.shape[:-1]
-    omega = omega.reshape(-1, 3)
-    px, py = conventions.direction_to_paraboloid(omega, size)
-    back = omega[:, 2] < 0
-    x = np.clip(np.where(back, px - size, px) - 0.5, 0.0, size - 1.0)
-    y = np.clip(py - 0.5, 0.0, size - 1.0)
-    i0 = np.minimum(np.floor(x).astype(np.int64), size - 2)
-    j0 = np.minimum(np.floor(y).astype(np.int64), size - 2)
-    ax, ay = (x - i0)[:, None], (y - j0)[:, None]
-    off = np.where(back, size, 0)
-    tap = lambda j, i: pmap[j, i + off].astype(np.float64)
-    out = (
-        (1 - ax) * (1 - ay) * tap(j0, i0)
-        + ax * (1 - ay) * tap(j0, i0 + 1)
-        + (1 - ax) * ay * tap(j0 + 1, i0)
-        + ax * ay * tap(j0 + 1, i0 + 1)
-    )
-    return out.reshape(*shape, pmap.shape[2])

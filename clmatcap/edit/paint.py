@@ -108,23 +108,6 @@ def tangent_frame(direction) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return right, up, d
 
 
-def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear samples at continuous pixel coordinates (centres at +.5), zero outside the image."""
-    h, w = image.shape[:2]
-    padded = np.pad(image, ((1, 1), (1, 1), (0, 0)))
-    x = np.clip(x - 0.5 + 1.0, 0.0, w + 1.0 - 1e-9)
-    y = np.clip(y - 0.5 + 1.0, 0.0, h + 1.0 - 1e-9)
-    i0, j0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    i0, j0 = np.minimum(i0, w), np.minimum(j0, h)
-    ax, ay = (x - i0)[..., None], (y - j0)[..., None]
-    return (
-        (1 - ax) * (1 - ay) * padded[j0, i0]
-        + ax * (1 - ay) * padded[j0, i0 + 1]
-        + (1 - ax) * ay * padded[j0 + 1, i0]
-        + ax * ay * padded[j0 + 1, i0 + 1]
-    )
-
-
 def project_bitmap(image: np.ndarray, *, direction, angular_size: float, size: int) -> np.ndarray:
     """Premultiplied RGB and coverage of an image projected onto the sphere, (S, 2S, 4).
 
@@ -151,7 +134,7 @@ def project_bitmap(image: np.ndarray, *, direction, angular_size: float, size: i
     pixels = max(h, w) / (2.0 * half_span)  # image pixels per tangent-plane unit
     x = w / 2.0 + (dirs @ right) / safe * pixels
     y = h / 2.0 - (dirs @ up) / safe * pixels
-    out = _bilinear(rgba, x, y)
+    out = conventions.bilinear(rgba, x, y, outside="zero")
     out[~ahead] = 0.0
     return out
 
@@ -227,15 +210,12 @@ def screen_to_direction(x, y, *, size: int, mu: float, rotation=None) -> np.ndar
     """
     disk = conventions.Disk.inscribed(int(size), int(size))
     x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
-    u = (x - disk.cx) / disk.r
-    v = (disk.cy - y) / disk.r
-    rho2 = u * u + v * v
-    if not np.all(rho2 < 1.0):
+    n, inside = conventions.uv_normal(*conventions.point_uv(x, y, disk))
+    if not np.all(inside):
         raise ValueError(
             f"screen_to_direction: point(s) outside the sphere's disk of a "
             f"{size}x{size} render: x={x!r}, y={y!r}"
         )
-    n = np.stack([u, v, np.sqrt(1.0 - rho2)], axis=-1)
     omega = conventions.warp(n, mu)
     if rotation is not None:
         q = np.asarray(rotation, dtype=np.float64)

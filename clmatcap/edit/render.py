@@ -24,22 +24,43 @@ import logging
 
 import numpy as np
 import pyopencl as cl
+import pyopencl.array as cl_array
 
-from clmatcap.conventions import Disk, disk_normals, theta_phi, warp
-from clmatcap.edit.appearance import Appearance, Layer, lookup_reference
+from clmatcap.conventions import Disk, bilinear, disk_normals, paraboloid_lookup, theta_phi, warp
+from clmatcap.edit.appearance import Appearance, Layer
 from clmatcap.io.images import srgb_decode
-from clmatcap.opencl.device import get_program, get_queue, round_up, to_device
+from clmatcap.opencl.device import get_kernel, get_queue, round_up
 
 log = logging.getLogger(__name__)
 
 #: Work-group shape of the render kernel (pixel columns, rows): always explicit (PoCL, STYLE.md).
 LOCAL_SIZE = (16, 8)
-#: Floats of per-layer parameters, as ``PARAMS`` in render.cl.
-PARAMS = 20
+
+#: Where each field of a layer's parameter block sits (first float, count): the single
+#: source of the layout, passed to render.cl as the build options ``PARAM_DEFINES``.
+PARAM_FIELDS = {
+    "MU": (0, 1),
+    "QINV": (1, 9),
+    "ALPHA0": (10, 3),
+    "INTENSITY": (13, 1),
+    "SILHOUETTE": (14, 1),
+    "THETA0": (15, 1),
+    "M1": (16, 1),
+    "ALPHA1": (17, 1),
+}
+#: Floats per layer.
+PARAMS = max(start + count for start, count in PARAM_FIELDS.values())
+#: ``PARAMS`` and the ``P_<FIELD>`` indices, as render.cl's build options.
+PARAM_DEFINES = {"PARAMS": PARAMS, **{f"P_{name}": start for name, (start, _) in PARAM_FIELDS.items()}}
+
+
+def _field(params: np.ndarray, name: str) -> np.ndarray:
+    start, count = PARAM_FIELDS[name]
+    return params[start : start + count]
 
 
 def hermite(theta: np.ndarray, theta0: float, m1: float, alpha1: float) -> np.ndarray:
-    """Silhouette function of Fig. 2: 0 up to θ0, then the cubic Hermite from (θ0, 0, m0 = 0) to (π/2, α1, m1).
+    """Silhouette function of Fig. 2: 0 up to θ0, then the cubic Hermite (θ0, 0, m0 = 0) to (π/2, α1, m1).
 
     Parameters
     ----------
@@ -69,15 +90,14 @@ def hermite(theta: np.ndarray, theta0: float, m1: float, alpha1: float) -> np.nd
 def layer_params(layer: Layer) -> np.ndarray:
     """The layer's PARAMS floats for the kernel: µ, Q⁻¹ (row-major), α0, intensity, silhouette."""
     p = np.zeros(PARAMS, dtype=np.float32)
-    p[0] = layer.mu
-    p[1:10] = np.linalg.inv(layer.rotation).reshape(-1)
-    p[10:13] = layer.base_color
-    p[13] = layer.intensity
+    _field(p, "MU")[:] = layer.mu
+    _field(p, "QINV")[:] = np.linalg.inv(layer.rotation).reshape(-1)
+    _field(p, "ALPHA0")[:] = layer.base_color
+    _field(p, "INTENSITY")[:] = layer.intensity
     if layer.silhouette:
-        p[14] = 1.0
-        p[15] = layer.silhouette["theta0"]
-        p[16] = layer.silhouette["m1"]
-        p[17] = layer.silhouette["alpha1"]
+        _field(p, "SILHOUETTE")[:] = 1.0
+        for name, key in (("THETA0", "theta0"), ("M1", "m1"), ("ALPHA1", "alpha1")):
+            _field(p, name)[:] = layer.silhouette[key]
     return p
 
 
@@ -93,15 +113,10 @@ def resize_texture(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     height, width = shape
     if (h, w) == (height, width):
         return np.ascontiguousarray(a)
-    y = np.clip((np.arange(height) + 0.5) * h / height - 0.5, 0, h - 1)
-    x = np.clip((np.arange(width) + 0.5) * w / width - 0.5, 0, w - 1)
-    y0 = np.minimum(np.floor(y).astype(int), h - 2 if h > 1 else 0)
-    x0 = np.minimum(np.floor(x).astype(int), w - 2 if w > 1 else 0)
-    y1, x1 = np.minimum(y0 + 1, h - 1), np.minimum(x0 + 1, w - 1)
-    fy, fx = (y - y0)[:, None, None], (x - x0)[None, :, None]
-    top = a[y0][:, x0] * (1 - fx) + a[y0][:, x1] * fx
-    bottom = a[y1][:, x0] * (1 - fx) + a[y1][:, x1] * fx
-    return np.ascontiguousarray((top * (1 - fy) + bottom * fy).astype(np.float32))
+    # Pixel centres aligned: output centre (i + .5) sits at (i + .5) w / W in the source.
+    x = (np.arange(width) + 0.5) * (w / width)
+    y = (np.arange(height) + 0.5) * (h / height)
+    return np.ascontiguousarray(bilinear(a, x[None, :], y[:, None]).astype(np.float32))
 
 
 def layer_texture(layer: Layer, shape: tuple[int, int]) -> np.ndarray | None:
@@ -154,60 +169,51 @@ def _launch(
     disk: Disk | None = None,
 ) -> np.ndarray:
     queue = get_queue(ctx)
-    program = get_program(ctx, "render")
     sphere = normals is None
     if sphere:
         disk = disk if disk is not None else Disk.inscribed(width, height)
-        n_buf = to_device(queue, np.zeros(3, np.float32))
-        m_buf = cl.Buffer(
-            ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=np.zeros(1, np.uint8)
-        )
+        normals, mask = np.zeros(3, np.float32), np.zeros(1, np.uint8)  # not read by the kernel
     else:
-        disk = Disk.inscribed(width, height)  # unused by the kernel for normals
-        n_buf = to_device(queue, normals)
-        m_buf = cl.Buffer(
-            ctx,
-            cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-            hostbuf=np.ascontiguousarray(mask, dtype=np.uint8),
-        )
+        disk = Disk.inscribed(width, height)  # not read by the kernel for normals
     low, high = appearance.low, appearance.high
-    params = np.concatenate([layer_params(low), layer_params(high)])
     textures = [layer_texture(layer, (height, width)) for layer in (low, high)]
-    tex_bufs = [to_device(queue, t if t is not None else np.ones(3, np.float32)) for t in textures]
-    out = np.empty((height, width, 4), dtype=np.float32)
-    out_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-    # Keep every buffer referenced until the copy back: set_args holds no reference.
-    low_buf, high_buf = to_device(queue, low.pmap), to_device(queue, high.pmap)
-    p_buf = to_device(queue, params)
-    kernel = cl.Kernel(program, "render")
-    kernel.set_args(
-        n_buf,
-        m_buf,
+
+    inputs = []  # referenced until the result is back
+
+    def upload(array, dtype=np.float32):
+        inputs.append(cl_array.to_device(queue, np.ascontiguousarray(array, dtype=dtype)))
+        return inputs[-1].data
+
+    out = cl_array.empty(queue, (height, width, 4), np.float32)
+    get_kernel(ctx, "render", "render", **PARAM_DEFINES)(
+        queue,
+        (round_up(width, LOCAL_SIZE[0]), round_up(height, LOCAL_SIZE[1])),
+        LOCAL_SIZE,
+        upload(normals),
+        upload(mask, np.uint8),
         np.int32(width),
         np.int32(height),
         np.int32(1 if sphere else 0),
         np.float32(disk.cx),
         np.float32(disk.cy),
         np.float32(disk.r),
-        low_buf,
+        upload(low.pmap),
         np.int32(low.size),
-        high_buf,
+        upload(high.pmap),
         np.int32(high.size),
-        p_buf,
-        tex_bufs[0],
+        upload(np.concatenate([layer_params(low), layer_params(high)])),
+        upload(textures[0] if textures[0] is not None else np.ones(3)),
         np.int32(textures[0] is not None),
-        tex_bufs[1],
+        upload(textures[1] if textures[1] is not None else np.ones(3)),
         np.int32(textures[1] is not None),
-        out_buf,
+        out.data,
     )
-    global_size = (round_up(width, LOCAL_SIZE[0]), round_up(height, LOCAL_SIZE[1]))
-    cl.enqueue_nd_range_kernel(queue, kernel, global_size, LOCAL_SIZE)
-    cl.enqueue_copy(queue, out, out_buf)
+    result = out.get()
     if appearance.sidecar.get("working_space") == "encoded":
         # Decomposed in sRGB-encoded values: the sum of the components is an
         # encoded colour, decoded once here (sidecar ``working_space``).
-        out[..., :3] = srgb_decode(np.maximum(out[..., :3], 0.0))
-    return out
+        result[..., :3] = srgb_decode(np.maximum(result[..., :3], 0.0))
+    return result
 
 
 def render_sphere(
@@ -276,7 +282,7 @@ def shade_reference(layer: Layer, n: np.ndarray, texture: np.ndarray | None = No
     """One layer's colour at unit normals (..., 3), float64 numpy (the kernel's ``shade_layer``)."""
     omega = warp(n, layer.mu)
     theta, _ = theta_phi(n)
-    looked = lookup_reference(layer.pmap, omega @ np.linalg.inv(layer.rotation).T)
+    looked = paraboloid_lookup(layer.pmap, omega @ np.linalg.inv(layer.rotation).T)
     energy = np.asarray(layer.base_color, dtype=np.float64)[None, :] * np.ones(theta.shape + (1,))
     if layer.silhouette:
         s = layer.silhouette

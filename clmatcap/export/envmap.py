@@ -50,7 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clmatcap.edit.appearance import Appearance, Layer, lookup_reference
+from clmatcap.conventions import paraboloid_lookup
+from clmatcap.edit.appearance import Appearance, Layer
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +103,7 @@ def default_width(appearance: Appearance) -> int:
 
 
 def _layer_env(layer: Layer, dirs: np.ndarray) -> np.ndarray:
-    looked = lookup_reference(layer.pmap, dirs @ np.linalg.inv(layer.rotation).T)  # map(Q⁻¹ d)
+    looked = paraboloid_lookup(layer.pmap, dirs @ np.linalg.inv(layer.rotation).T)  # map(Q⁻¹ d)
     return looked * np.asarray(layer.base_color, dtype=np.float64) * layer.intensity
 
 

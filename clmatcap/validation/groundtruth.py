@@ -30,8 +30,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clmatcap.conventions import Disk, disk_normals, disk_uv, mu_of_nu, normal_to_pixel, warp
-from clmatcap.edit.appearance import rotation_matrix
+from clmatcap.conventions import (
+    Disk,
+    bilinear,
+    disk_normals,
+    disk_uv,
+    mu_of_nu,
+    normal_to_pixel,
+    rotation_matrix,
+    warp,
+)
 from clmatcap.io.images import srgb_encode
 
 
@@ -150,19 +158,6 @@ def render_scene(scene: Scene, size: int, *, rotation: np.ndarray | None = None)
     }
 
 
-def _bilinear(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    h, w = image.shape[:2]
-    x = np.clip(x - 0.5, 0, w - 1)
-    y = np.clip(y - 0.5, 0, h - 1)
-    x0 = np.minimum(np.floor(x).astype(int), w - 2)
-    y0 = np.minimum(np.floor(y).astype(int), h - 2)
-    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
-    a = image.astype(np.float64)
-    return (a[y0, x0] * (1 - fx) + a[y0, x0 + 1] * fx) * (1 - fy) + (
-        a[y0 + 1, x0] * (1 - fx) + a[y0 + 1, x0 + 1] * fx
-    ) * fy
-
-
 def spherical_mapping(matcap: np.ndarray, disk: Disk, rotation: np.ndarray) -> np.ndarray:
     """The naive baseline: the MatCap mirrored into a full sphere, looked up at Q⁻¹n (module docstring).
 
@@ -181,7 +176,7 @@ def spherical_mapping(matcap: np.ndarray, disk: Disk, rotation: np.ndarray) -> n
     d = d * np.where(d[:, 2:3] < 0, np.array([1.0, 1.0, -1.0]), 1.0)  # mirror the back hemisphere
     x, y = normal_to_pixel(d, disk)
     out = np.zeros(matcap.shape, dtype=np.float64)
-    out[mask] = _bilinear(filled, x, y)
+    out[mask] = bilinear(filled, x, y)
     return out
 
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from clmatcap import conventions
+from clmatcap.conventions import paraboloid_lookup as sample
 from clmatcap.edit.blur import (
     blur_paraboloid,
     blur_reference,
     integrate,
-    sample,
     texel_solid_angles,
     working_size,
 )
