@@ -1,4 +1,4 @@
-"""Hardening against hostile inputs: globs that climb out, symlink loops, unreadable folders, wrong sidecars."""
+"""Hardening: globs that climb out, symlink loops, unreadable folders, wrong sidecars, damaged sets."""
 
 from __future__ import annotations
 
@@ -235,3 +235,169 @@ def test_image_writes_never_follow_a_planted_temporary_symlink(tmp_path, monkeyp
     pixels, _ = read_exr(target)
     assert pixels.shape == (4, 8, 3)
     assert not (tmp_path / ".map.cafef00d.tmp.exr").exists()
+
+
+# ----------------------------------------------------------------------------- 5. output identity
+
+
+@pytest.fixture(scope="module")
+def two_sets(tmp_path_factory):
+    """One input converted twice: at SIZE into ``a/``, at SIZE // 2 into ``b/`` (a set of another write)."""
+    root = tmp_path_factory.mktemp("sets")
+    src = write_png(root / "in" / "gold.png")
+    for folder, size in (("a", SIZE), ("b", SIZE // 2)):
+        code, out, err = invoke("convert", src, "-o", root / folder, "--size", size, "-j", 1)
+        assert code == 0, err
+    return root, src
+
+
+def _damage(out: Path, other: Path, kind: str) -> None:
+    """Leave ``out``'s set as a kill or an accident would."""
+    low, high = out / "gold.low.exr", out / "gold.high.exr"
+    if kind == "kill_between_renames":  # the new low map renamed into place, the old sidecar still there
+        low.write_bytes((other / "gold.low.exr").read_bytes())
+    elif kind == "zero_bytes":
+        low.write_bytes(b"")
+    elif kind == "truncated":
+        data = high.read_bytes()
+        high.write_bytes(data[: len(data) * 2 // 3])
+    elif kind == "swapped":
+        a, b = low.read_bytes(), high.read_bytes()
+        low.write_bytes(b)
+        high.write_bytes(a)
+    elif kind == "resized":
+        from clmatcap.io.images import read_exr, write_exr
+
+        pixels, attributes = read_exr(low)
+        attributes.pop("channels")
+        write_exr(low, np.repeat(np.repeat(pixels, 2, axis=0), 2, axis=1), attributes=attributes)
+
+
+KINDS = ["kill_between_renames", "zero_bytes", "truncated", "swapped", "resized"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_damaged_or_mixed_set_is_converted_again(two_sets, tmp_path, kind):
+    import shutil
+
+    root, src = two_sets
+    out = tmp_path / "out"
+    shutil.copytree(root / "a", out)
+    code, stdout, err = invoke("convert", src, "-o", out, "--size", SIZE, "-j", 1, "--json")
+    assert code == 0 and json.loads(stdout)["totals"]["skipped"] == 1, err  # intact: trusted
+    _damage(out, root / "b", kind)
+    code, stdout, err = invoke("convert", src, "-o", out, "--size", SIZE, "-j", 1, "--json")
+    assert code == 0, err
+    assert json.loads(stdout)["totals"]["converted"] == 1, err
+    assert "previous outputs not usable" in err
+    from clmatcap.format.integrity import check_set
+
+    assert check_set(out / "gold.json").identity.size == SIZE
+
+
+@pytest.mark.parametrize("command,output", [("render", "r.png"), ("bake", "b.png")])
+@pytest.mark.parametrize("kind", KINDS)
+def test_render_and_bake_refuse_a_damaged_or_mixed_set_in_one_line(two_sets, tmp_path, kind, command, output):
+    import shutil
+
+    root, _ = two_sets
+    out = tmp_path / "out"
+    shutil.copytree(root / "a", out)
+    _damage(out, root / "b", kind)
+    code, _, err = invoke(command, out / "gold.json", "-o", tmp_path / output)
+    assert_one_error_line(code, err, "gold.")
+    assert not (tmp_path / output).exists()
+
+
+def test_every_file_of_a_set_carries_the_same_identity(two_sets):
+    from clmatcap.format.integrity import read_header
+    from clmatcap.format.sidecar import IDENTITY_ATTRIBUTES, schema
+
+    root, src = two_sets
+    data = json.loads((root / "a" / "gold.json").read_text())
+    import jsonschema
+
+    jsonschema.validate(data, schema())
+    identity = data["identity"]
+    assert identity["size"] == SIZE and identity["source_sha256"] == data["source"]["sha256"]
+    for name in ("low", "high"):
+        width, height, attributes = read_header(root / "a" / f"gold.{name}.exr")
+        assert (width, height) == (2 * SIZE, SIZE)
+        assert {k: attributes[a] for k, a in IDENTITY_ATTRIBUTES.items()} == identity
+        assert data["components"][name]["bytes"] == (root / "a" / f"gold.{name}.exr").stat().st_size
+    other = json.loads((root / "b" / "gold.json").read_text())["identity"]
+    assert other["set"] != identity["set"] and other["settings_sha256"] != identity["settings_sha256"]
+
+
+# ----------------------------------------------------------------------------- 6, 7. runs sharing a folder
+
+
+def test_a_second_run_leaves_the_first_runs_temporaries_alone(tmp_path):
+    from clmatcap.batch.plan import Job, clean_temporaries
+    from clmatcap.decompose.pipeline import Settings
+
+    out = tmp_path / "out"
+    out.mkdir()
+    job = Job(index=0, source=tmp_path / "gold.png", outdir=out, stem="gold", settings=Settings())
+    inflight = out / ".gold.low.0123abcd.tmp.exr"
+    inflight.write_bytes(b"being written")
+    with clean_temporaries([job]) as removed:  # the first run: alone, cleans, then holds the folder
+        assert removed == 1 and not inflight.exists()
+        inflight.write_bytes(b"being written")  # its own file in flight
+        with clean_temporaries([job]) as removed_by_second:  # a second run into the same folder
+            assert removed_by_second == 0 and inflight.exists()
+    with clean_temporaries([job]) as removed:  # the first run is gone: a leftover now
+        assert removed == 1 and not inflight.exists()
+
+
+def test_a_live_writers_temporary_file_is_never_removed(tmp_path):
+    from clmatcap.batch.plan import Job, remove_stale_temporaries
+    from clmatcap.decompose.pipeline import Settings
+    from clmatcap.format.files import write_atomic
+
+    job = Job(index=0, source=tmp_path / "gold.png", outdir=tmp_path, stem="gold", settings=Settings())
+    seen = {}
+
+    def write(tmp: Path) -> None:  # while the writer holds its file, a cleaner runs
+        tmp.write_bytes(b"x")
+        seen["removed"] = remove_stale_temporaries([job])
+        seen["exists"] = tmp.exists()
+
+    write_atomic(tmp_path / "gold.json", write)
+    assert seen == {"removed": 0, "exists": True}
+    assert (tmp_path / "gold.json").read_bytes() == b"x"
+
+
+def test_the_tool_does_not_convert_its_own_outputs(two_sets, tmp_path):
+    import shutil
+
+    root, src = two_sets
+    lib = tmp_path / "lib"
+    shutil.copytree(root / "a", lib)
+    shutil.copy(src, lib / "gold.png")
+    (lib / "gold.json").unlink()  # a killed run's unpaired maps
+    (lib / "report_files").mkdir()  # an HTML report's thumbnails kept inside the library
+    write_png(lib / "report_files" / "gold.low.png")
+    (lib / "report.html").write_text("<html></html>")
+    write_png(lib / "keep_files" / "real.png")  # a folder that merely ends in _files: still walked
+    found = sorted(s.path.relative_to(lib).as_posix() for s in discover([lib]))
+    assert found == ["gold.png", "keep_files/real.png"]
+    found = sorted(s.path.relative_to(lib).as_posix() for s in discover([str(lib) + "/**/*"]))
+    assert found == ["gold.png", "keep_files/real.png"]
+
+
+def test_convert_and_edits_write_the_same_header_attributes(two_sets, tmp_path):
+    from clmatcap.edit.appearance import Appearance
+    from clmatcap.format.integrity import check_set, read_header
+
+    root, _ = two_sets
+    app = Appearance.load(root / "a" / "gold.json")
+    app.low.intensity = 0.5
+    app.save(tmp_path, "edited")
+    saved = check_set(tmp_path / "edited.json")  # a consistent set of its own
+    assert saved.identity.set != check_set(root / "a" / "gold.json").identity.set
+    for name in ("low", "high"):
+        converted = read_header(root / "a" / f"gold.{name}.exr")[2]
+        edited = read_header(tmp_path / f"edited.{name}.exr")[2]
+        assert sorted(converted) == sorted(edited)
+        assert edited["clmatcap:source_sha256"] == converted["clmatcap:source_sha256"]

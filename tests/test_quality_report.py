@@ -1,4 +1,4 @@
-"""Quality verdicts through the batch: the sidecar schema, the summary, the log lines, the run report, the page.
+"""Quality verdicts through the batch: sidecar schema, summary, log lines, run report, page.
 
 The sidecars here are made by hand (the conversion is a stand-in), so these
 tests check the plumbing of the ``quality`` field, not how the pipeline
@@ -19,8 +19,9 @@ import pytest
 from click.testing import CliRunner
 
 from clmatcap import __version__
-from clmatcap.batch import runner
+from clmatcap.batch import executors, worker
 from clmatcap.batch.runner import Job, build_report, run_batch, sha256_file, summary_table
+from clmatcap.batch.worker import converted_result
 from clmatcap.cli.main import main
 from clmatcap.edit.appearance import Appearance, Layer
 from clmatcap.export.report import write_html_report
@@ -28,11 +29,13 @@ from clmatcap.format.sidecar import (
     normal_quality,
     quality_line,
     quality_of,
+    renewed,
     report_schema,
     schema,
     write_json_atomic,
+    write_set,
 )
-from clmatcap.io.images import write_image
+from clmatcap.io.images import write_exr, write_image
 
 RIM = {"code": "dark_rim_excluded", "hint": "a dark rim band of 3 px was left out of the erosion and filled"}
 FLAT = {"code": "flat_high", "hint": "the high component holds nothing above the noise"}
@@ -61,7 +64,7 @@ def top_level(low, high):
 
 
 def make_sidecar(source: Path, settings: dict, stem: str, low=None, high=None) -> dict:
-    """A schema-valid sidecar for ``source``, with the given component qualities (None: the field left out)."""
+    """A schema-valid sidecar for ``source``, with the given component qualities (None: no field)."""
 
     def component(name, quality):
         entry = {
@@ -109,33 +112,25 @@ def make_sidecar(source: Path, settings: dict, stem: str, low=None, high=None) -
 
 
 def fake_convert(task):
-    """A stand-in for runner.convert_task: writes the three outputs (the sidecar last) without the pipeline."""
+    """A stand-in for worker.convert_task: writes the three outputs (the sidecar last), no pipeline."""
     name = Path(task.source).name
     if name == "bad.png":
         return {"status": "failed", "reason": "cannot read image: not a PNG file"}
     out = Path(task.outdir)
     out.mkdir(parents=True, exist_ok=True)
-    for suffix in (".low.exr", ".high.exr"):
-        (out / f"{task.stem}{suffix}").write_bytes(b"stand-in")
     settings = json.loads(json.dumps(task.settings.as_dict()))
-    sidecar = make_sidecar(Path(task.source), settings, task.stem, *QUALITIES[name])
+    sidecar = renewed(make_sidecar(Path(task.source), settings, task.stem, *QUALITIES[name]), 16)
+    # A real, tiny set (maps with the sidecar's identity), so that the rerun's skip check accepts it.
+    maps = {c: np.full((16, 32, 3), 0.5, np.float32) for c in ("low", "high")}
+    write_set(out, task.stem, sidecar, maps, write_exr)
     jsonschema.validate(sidecar, schema())
-    write_json_atomic(out / f"{task.stem}.json", sidecar)
-    return {
-        "status": "converted",
-        "reason": None,
-        "timings_s": sidecar["timings_s"],
-        "components": runner._components(sidecar),
-        "device": sidecar["device"],
-        "warnings": [],
-        "quality": quality_of(sidecar),
-    }
+    return converted_result(sidecar)
 
 
 @pytest.fixture
 def library(tmp_path, monkeypatch):
     """Five inputs (one that fails) and the stand-in conversion in place of the pipeline."""
-    monkeypatch.setattr(runner, "convert_task", fake_convert)
+    monkeypatch.setattr(worker, "convert_task", fake_convert)
     lib = tmp_path / "lib"
     lib.mkdir()
     for name in [*QUALITIES, "bad.png"]:
@@ -193,7 +188,7 @@ def test_quality_of_reads_old_partial_and_odd_sidecars():
         quality_line({"verdict": "suspect", "reasons": [{"code": "x", "hint": "two\nlines\x1b[2J"}]})
         == "suspect: two lines [2J"
     )
-    # a hint that already names its component (clmatcap.decompose.quality.combine writes them so) is not prefixed twice
+    # a hint that already names its component (decompose.quality.combine writes them so): not prefixed twice
     assert (
         quality_line({"verdict": "suspect", "reasons": [{"code": "low:x", "hint": "low: dark rim"}]})
         == "suspect: low: dark rim"
@@ -278,7 +273,7 @@ def test_flagged_lines_show_beside_the_progress_bar(library, tmp_path, terminal)
     root.handlers[:], root.propagate = [handler], False
     root.setLevel(logging.INFO)
     try:
-        report = run_batch(jobs, lambda n: runner.InProcessExecutor(), stream=stream)
+        report = run_batch(jobs, lambda n: executors.InProcessExecutor(), stream=stream)
     finally:
         root.handlers[:], root.propagate = saved[0], saved[2]
         root.setLevel(saved[1])

@@ -1,4 +1,4 @@
-"""The HTML library report: rows, thumbnails' pixels, failures, no network, and a real browser (headless Chromium)."""
+"""The HTML library report: rows, thumbnails' pixels, failures, no network, safety, headless Chromium."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from clmatcap.conventions import paraboloid_directions
 from clmatcap.edit.appearance import Appearance, Layer
 from clmatcap.edit.render import render_sphere
 from clmatcap.export.report import find_files, write_html_report
+from clmatcap.format.files import sha256_file
 from clmatcap.io.images import srgb_encode, write_image
 
 THUMB = 64
@@ -30,7 +31,7 @@ def lobe_map(size, centre, width, floor):
 
 
 def make_library(root, count=3):
-    """``count`` decompositions under root/out (one in a subfolder), their inputs, and a run report with a failure."""
+    """``count`` decompositions under root/out (one in a subfolder), inputs, a run report with a failure."""
     out = root / "out"
     for k in range(count):
         folder = out / ("sub" if k == 2 else "")
@@ -44,7 +45,7 @@ def make_library(root, count=3):
             sidecar={
                 "source": {
                     "path": str(src),
-                    "sha256": "0" * 64,
+                    "sha256": sha256_file(src),
                     "width": 40,
                     "height": 40,
                     "colorspace": "srgb",
@@ -361,3 +362,85 @@ def test_page_writer_removes_its_temporary_file_on_failure(ctx, tmp_path, monkey
     monkeypatch.undo()
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".report")]
     assert not (tmp_path / "report.html").exists()
+
+
+# ----------------------------------------------------------------------------- safe to share
+
+
+def _input_src(text: str) -> str | None:
+    m = re.search(r'<img src="([^"]+)"[^>]*alt="input"', text)
+    return m.group(1) if m else None
+
+
+def test_a_shareable_page_holds_no_absolute_local_path(ctx, tmp_path):
+    out = make_library(tmp_path, count=2)
+    run = json.loads((out / "run.json").read_text())
+    run["files"][0].update(
+        source=str(tmp_path / "lib" / "broken.png"), reason=f"{tmp_path}/lib/broken.png: bad"
+    )
+    (out / "run.json").write_text(json.dumps(run))
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB).read_text()
+    assert str(tmp_path) not in text and "/tmp/" not in text
+    assert "in0.png" in text and "broken.png" in text  # the names stay: cut to the file name
+    asked = write_html_report(ctx, out, tmp_path / "full.html", thumb=THUMB, absolute_paths=True).read_text()
+    assert str(tmp_path / "in0.png") in asked and str(tmp_path / "lib" / "broken.png") in asked
+
+
+def test_a_hostile_sidecar_cannot_embed_an_arbitrary_local_image(ctx, tmp_path):
+    out = make_library(tmp_path, count=1)
+    private = tmp_path / "private" / "secret.png"
+    private.parent.mkdir()
+    write_image(private, np.full((40, 40, 3), 0.9, np.float32))
+    sidecar = json.loads((out / "m0.json").read_text())
+    sidecar["source"]["path"] = str(private)  # its hash is still the converted input's
+    (out / "m0.json").write_text(json.dumps(sidecar))
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB, embed=True).read_text()
+    assert _input_src(text) is None and "outside the output folder" in text
+    # The file that was converted (its sha256 matches), or a file under the output folder, is shown.
+    sidecar["source"]["path"] = str(tmp_path / "in0.png")
+    (out / "m0.json").write_text(json.dumps(sidecar))
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB, embed=True).read_text()
+    assert _input_src(text) is not None
+    inside = out / "inputs" / "m0.png"
+    inside.parent.mkdir()
+    write_image(inside, np.full((40, 40, 3), 0.5, np.float32))
+    sidecar["source"].update(path=str(inside), sha256="f" * 64)
+    (out / "m0.json").write_text(json.dumps(sidecar))
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB, embed=True).read_text()
+    assert _input_src(text) is not None
+
+
+@pytest.mark.parametrize("name", ["a#b", "c?d", "e%41f", "g h"])
+def test_thumbnails_work_for_names_with_url_characters(ctx, tmp_path, name):
+    from urllib.parse import unquote
+
+    out = make_library(tmp_path, count=1)
+    for suffix in (".json", ".low.exr", ".high.exr"):
+        (out / f"m0{suffix}").rename(out / f"{name}{suffix}")
+    sidecar = json.loads((out / f"{name}.json").read_text())
+    for c in ("low", "high"):
+        sidecar["components"][c]["file"] = f"{name}.{c}.exr"
+    (out / f"{name}.json").write_text(json.dumps(sidecar))
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB).read_text()
+    srcs = re.findall(r'<img src="([^"]+)"', text)
+    assert len(srcs) == 6
+    for src in srcs:
+        assert "#" not in src and "?" not in src
+        assert (tmp_path / unquote(src)).is_file(), src  # the URL, decoded as a browser does, is the file
+
+
+def test_the_header_gives_the_runs_wall_time_not_the_sum_of_file_times(ctx, tmp_path):
+    out = make_library(tmp_path, count=2)
+    for k in range(2):
+        path = out / ("sub" if k == 2 else "") / f"m{k}.json"
+        sidecar = json.loads(path.read_text())
+        sidecar["timings_s"] = {"total": 30.0}  # two workers, 30 s each, side by side
+        path.write_text(json.dumps(sidecar))
+    run = json.loads((out / "run.json").read_text())
+    run["totals"] = {"seconds": 31.0}
+    (out / "run.json").write_text(json.dumps(run))
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB).read_text()
+    assert "run time 31.0 s" in text and "60.0" not in text
+    (out / "run.json").unlink()
+    text = write_html_report(ctx, out, tmp_path / "report.html", thumb=THUMB).read_text()
+    assert "60.0 s of conversion summed over files" in text

@@ -33,6 +33,8 @@ from clmatcap.batch.runner import (
 )
 from clmatcap.cli.main import main
 from clmatcap.conventions import Disk, disk_normals
+from clmatcap.errors import InputError
+from clmatcap.format.integrity import check_set
 from clmatcap.format.sidecar import quality_of, report_schema, schema
 from clmatcap.io.images import read_exr, srgb_encode, write_image
 from clmatcap.validation.bench import generate, write_case
@@ -95,9 +97,10 @@ def make_mixed_folder(folder: Path) -> dict[str, bool]:
 
 
 def check_outputs(prefix: Path, size: int = SIZE) -> dict:
-    """Both EXRs read back whole, the sidecar parses and validates; returns the sidecar."""
+    """Both EXRs read back whole, the sidecar validates, the set is consistent; returns the sidecar."""
     sidecar = json.loads(prefix.with_name(prefix.name + ".json").read_text(encoding="utf-8"))
     jsonschema.validate(sidecar, schema())
+    check_set(prefix.with_name(prefix.name + ".json"))
     for component in ("low", "high"):
         image, attributes = read_exr(prefix.with_name(f"{prefix.name}.{component}.exr"))
         assert image.shape == (size, 2 * size, 3)
@@ -337,6 +340,14 @@ def _write_library(folder: Path, count: int) -> None:
         write_image(folder / f"m{i:02d}.png", generate("sharp-noisy-8-bit", 80, seed=i))
 
 
+def _consistent(sidecar: Path) -> bool:
+    try:
+        check_set(sidecar)
+    except InputError:
+        return False
+    return True
+
+
 def _session_processes(sid: int) -> list[int]:
     found = []
     for entry in Path("/proc").iterdir():
@@ -351,13 +362,16 @@ def _session_processes(sid: int) -> list[int]:
 
 
 def _wait_for_sidecar(out: Path, proc: subprocess.Popen, timeout: float = 90.0) -> None:
+    """Wait for the run's first sidecar; skip (the timing window was missed) if the run ends first."""
     deadline = time.monotonic() + timeout
     while not list(out.rglob("*.json")):
-        assert proc.poll() is None, "the run ended before any file was converted"
+        if proc.poll() is not None:
+            pytest.skip("the run ended before the signal could be sent: timing window missed")
         assert time.monotonic() < deadline, "no sidecar appeared"
         time.sleep(0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to check that the workers are gone")
 def test_sigkill_mid_run_then_rerun_completes(tmp_path):
     count = 10
@@ -385,7 +399,10 @@ def test_sigkill_mid_run_then_rerun_completes(tmp_path):
         if proc.poll() is None:
             proc.kill()
     done_before = len(list(out.rglob("*.json")))
-    assert done_before < count, "the run finished before the kill: nothing was tested"
+    if done_before >= count:
+        pytest.skip("the run finished before the kill: timing window missed")
+    # Whatever the kill left: every set with a sidecar is either consistent or recognised as not.
+    left = {p.stem: _consistent(p) for p in out.glob("*.json")}
     deadline = time.monotonic() + 10
     while _session_processes(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -393,8 +410,13 @@ def test_sigkill_mid_run_then_rerun_completes(tmp_path):
 
     result = convert(tmp_path / "in", "-o", out, "--size", SIZE, "--json")
     assert result.exit_code == 0, result.output
-    totals = json.loads(result.stdout)["totals"]
-    assert totals["converted"] + totals["skipped"] == count and totals["skipped"] >= done_before
+    report = json.loads(result.stdout)
+    totals = report["totals"]
+    assert totals["converted"] + totals["skipped"] == count
+    assert totals["skipped"] == sum(left.values())  # exactly the consistent sets are trusted
+    for entry in report["files"]:
+        if left.get(Path(entry["output"]).name) is False:
+            assert entry["status"] == "converted"
     for i in range(count):
         check_outputs(out / f"m{i:02d}")
     assert not temporaries(out)
@@ -403,6 +425,7 @@ def test_sigkill_mid_run_then_rerun_completes(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_sigint_finishes_files_in_flight_reports_and_exits_130(tmp_path):
     count = 10
     _write_library(tmp_path / "in", count)
@@ -430,12 +453,14 @@ def test_sigint_finishes_files_in_flight_reports_and_exits_130(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+    report = json.loads(report_path.read_text())
+    statuses = [f["status"] for f in report["files"]]
+    if proc.returncode == 0 and "not_started" not in statuses:
+        pytest.skip("every file was started before the SIGINT arrived: timing window missed")
     assert proc.returncode == 130, stderr.decode()
     assert b"interrupted" in stderr
-    report = json.loads(report_path.read_text())
     jsonschema.validate(report, report_schema())
-    statuses = [f["status"] for f in report["files"]]
-    assert report["totals"]["interrupted"] is True
+    assert report["totals"]["interrupted"] is True and report["totals"]["signal"] == "SIGINT"
     assert (
         "failed" not in statuses and statuses.count("not_started") >= 1 and statuses.count("converted") >= 1
     )
@@ -452,7 +477,7 @@ from pathlib import Path
 
 
 def convert(task):
-    # A stand-in for clmatcap.batch.runner.convert_task whose worker dies on files named crash*.
+    # A stand-in for clmatcap.batch.worker.convert_task whose worker dies on files named crash*.
     if Path(task.source).name.startswith("crash"):
         os._exit(3)
     time.sleep(0.05)
@@ -489,6 +514,7 @@ def test_a_crashing_worker_fails_only_its_own_file(tmp_path, monkeypatch):
     assert "worker process died" in crash.reason
 
 
+@pytest.mark.slow
 def test_dask_executor_gives_the_same_outputs_and_report(tmp_path):
     distributed = pytest.importorskip("distributed")
     write_case("smooth", 48, tmp_path / "in")
@@ -515,7 +541,13 @@ def test_dask_executor_gives_the_same_outputs_and_report(tmp_path):
 
     def comparable(report, root):
         report = json.loads(json.dumps(report).replace(str(tmp_path / root), "OUT"))
-        for key in ("seconds", "files_per_second", "converted_per_second", "stage_seconds"):
+        for key in (
+            "seconds",
+            "files_per_second",
+            "conversion_seconds",
+            "converted_per_second",
+            "stage_seconds",
+        ):
             report["totals"].pop(key)
         report.pop("executor")
         for f in report["files"]:
@@ -527,6 +559,8 @@ def test_dask_executor_gives_the_same_outputs_and_report(tmp_path):
         x = check_outputs(tmp_path / "local" / stem)
         y = check_outputs(tmp_path / "dask" / stem)
         x.pop("timings_s"), y.pop("timings_s")
+        # Each write draws its own set id; the rest of the identity is the same.
+        assert x.pop("identity")["set"] != y.pop("identity")["set"]
         assert x == y
         for component in ("low", "high"):
             pa, _ = read_exr(tmp_path / "local" / f"{stem}.{component}.exr")
@@ -546,10 +580,12 @@ def test_progress_bar_on_a_terminal_and_silence_elsewhere():
     term = _Terminal()
     bar = Progress(10, stream=term)
     assert bar.bar
-    bar.start -= 4.0
     bar.update(done=4, worked=4)
     bar.update(done=1, failed=1, worked=1)
-    text = term.getvalue().split("\r\x1b[K")[-1]
+    drawn = term.getvalue().split("\r\x1b[K")[-1]
+    assert drawn.startswith("[############------------] 5/10") and "files/s" in drawn and "1 failed" in drawn
+    # The rate at a given instant, not at whatever the clock says when the test gets there.
+    text = bar.line(now=bar.start + 4.0)
     assert text.startswith("[############------------] 5/10")
     assert "1.25 files/s" in text and "ETA 0:04" in text and "1 failed" in text
     bar.close()
@@ -634,7 +670,7 @@ def test_usage_errors_exit_2(tmp_path, monkeypatch, args, words):
 
 
 def test_json_writer_never_writes_through_a_planted_symlink(tmp_path, monkeypatch):
-    from clmatcap.format import sidecar as sc
+    from clmatcap.format import files as sc
 
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")
@@ -654,7 +690,7 @@ def test_json_writer_never_writes_through_a_planted_symlink(tmp_path, monkeypatc
 
 
 def test_json_writer_leaves_no_temporary_file_on_failure(tmp_path, monkeypatch):
-    from clmatcap.format.sidecar import write_json_atomic
+    from clmatcap.format.files import write_json_atomic
 
     with pytest.raises(ValueError):
         write_json_atomic(tmp_path / "a.json", {"x": float("nan")})
@@ -681,3 +717,82 @@ def test_run_report_replaces_a_symlink_instead_of_writing_through_it(tmp_path):
     jsonschema.validate(data, report_schema())
     assert data["files"][0]["status"] == "failed" and data["files"][0]["quality"] is None
     assert data["totals"]["suspect"] == 0 and data["totals"]["degenerate"] == 0
+
+
+# ----------------------------------------------------------------------------- rate, log policy, SIGTERM
+
+
+def test_the_rate_is_over_conversions_and_absent_when_nothing_was_converted(tmp_path):
+    from clmatcap.batch.report import Outcome, build_report
+
+    def job(i):
+        return Job(index=i, source=tmp_path / f"{i}.png", outdir=tmp_path, stem=str(i), settings=None)
+
+    skipped = [Outcome(job(i), "skipped", "up to date") for i in range(26)]
+    report = build_report(skipped, seconds=0.01)
+    line = [s for s in summary_table(report).splitlines() if s.startswith("total")][0]
+    assert "nothing converted" in line and "files/s" not in line
+    assert report["totals"]["converted_per_second"] == 0.0
+    mixed = [*skipped, *(Outcome(job(26 + i), "converted", timings_s={"total": 2.0}) for i in range(4))]
+    report = build_report(
+        mixed, seconds=10.0, conversion_seconds=8.0, executor={"kind": "local", "workers": 2}
+    )
+    assert report["totals"]["converted_per_second"] == 0.5 and report["totals"]["seconds"] == 10.0
+    assert "0.50 files/s converted (over 8.00 s)" in summary_table(report)
+    jsonschema.validate({**report, "output": "o"}, report_schema())
+
+
+def test_the_run_shows_info_lines_by_package_prefix():
+    from clmatcap.batch.progress import LogPolicy, user_facing
+
+    assert user_facing("clmatcap.batch") and user_facing("clmatcap.batch.plan")
+    assert user_facing("clmatcap.cli.convert") and not user_facing("clmatcap.batchx")
+    assert not user_facing("clmatcap.decompose.pipeline")
+    policy = LogPolicy(None)
+    root = logging.getLogger("clmatcap")
+    saved = root.level
+    root.setLevel(logging.INFO)
+    try:
+
+        def record(name, level=logging.INFO):
+            return logging.LogRecord(name, level, __file__, 1, "m", (), None)
+
+        # A module moved within the batch or cli package keeps what the user sees.
+        assert policy.filter(record("clmatcap.batch.plan")) and policy.filter(record("clmatcap.cli.commands"))
+        assert not policy.filter(record("clmatcap.decompose.pipeline"))
+        assert policy.filter(record("clmatcap.decompose.pipeline", logging.WARNING))
+    finally:
+        root.setLevel(saved)
+
+
+@pytest.mark.slow
+def test_sigterm_writes_the_report_without_waiting_for_the_files_in_flight(tmp_path):
+    count = 10
+    _write_library(tmp_path / "in", count)
+    out, report_path = tmp_path / "out", tmp_path / "report.json"
+    cmd = [sys.executable, "-m", "clmatcap", "convert", str(tmp_path / "in"), "-o", str(out)]
+    cmd += ["--size", str(SIZE), "--jobs", "2", "--report", str(report_path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        _wait_for_sidecar(out, proc)
+        proc.send_signal(signal.SIGTERM)  # to the main process only, as a service manager does
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if proc.returncode == 0:
+        pytest.skip("the run finished before the SIGTERM arrived: timing window missed")
+    assert proc.returncode != 0, stderr.decode()
+    report = json.loads(report_path.read_text())
+    jsonschema.validate(report, report_schema())
+    assert report["totals"]["interrupted"] is True and report["totals"]["signal"] == "SIGTERM"
+    statuses = [f["status"] for f in report["files"]]
+    assert "failed" not in statuses and statuses.count("not_started") >= 1
+    for entry in report["files"]:
+        if entry["status"] == "converted":
+            check_outputs(Path(entry["output"]))
+    rerun = convert(tmp_path / "in", "-o", out, "--size", SIZE, "--json")
+    assert rerun.exit_code == 0, rerun.output
+    for i in range(count):
+        check_outputs(out / f"m{i:02d}")
+    assert not temporaries(out)

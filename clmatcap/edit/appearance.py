@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import copy
 import logging
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from clmatcap.conventions import paraboloid_directions, paraboloid_lookup, rotation_matrix
 from clmatcap.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -152,25 +152,27 @@ class Appearance:
         InputError
             The sidecar or an EXR is missing, unreadable or of the wrong shape.
         """
-        from clmatcap.format.sidecar import read_sidecar
+        from clmatcap.format.integrity import check_set
         from clmatcap.io.images import read_exr
 
         sidecar_path = Path(sidecar_path)
-        data = read_sidecar(sidecar_path)  # InputError naming the file when it is not a sidecar
+        # One InputError line naming the file and the field for a file that is not a sidecar, a hostile
+        # field, or maps that are not the ones written with this sidecar (an interrupted write).
+        sidecar = check_set(sidecar_path)
+        data = sidecar.data
         layers = []
         for name in LAYER_NAMES:
-            # Checked here, one line naming the file and the field, rather than left to Layer() or numpy:
-            # a hostile or hand-edited sidecar otherwise ended in a traceback (or, for a base_color
-            # string such as "123", in silently wrong colours).
-            file, base_color, nu, mu, silhouette = _component_entry(sidecar_path, data, name)
-            exr = sidecar_path.parent / file
+            entry = sidecar.components[name]
+            exr = sidecar.map_path(name)
             if not exr.is_file():
                 raise InputError(f"{exr}: EXR of component {name!r} named by {sidecar_path} not found")
             pmap, _ = read_exr(exr)
             if pmap.ndim != 3 or pmap.shape[2] < 3 or pmap.shape[1] != 2 * pmap.shape[0] or pmap.shape[0] < 2:
                 raise InputError(f"{exr}: not a 2S x S dual paraboloid map (shape {pmap.shape})")
-            layer = Layer(name=name, pmap=pmap[:, :, :3], base_color=base_color, nu=nu, mu=mu)
-            layer.silhouette = silhouette
+            layer = Layer(
+                name=name, pmap=pmap[:, :, :3], base_color=list(entry.base_color), nu=entry.nu, mu=entry.mu
+            )
+            layer.silhouette = entry.silhouette
             layers.append(layer)
         return cls(low=layers[0], high=layers[1], sidecar=data, path=sidecar_path)
 
@@ -194,34 +196,24 @@ class Appearance:
         dict
             The sidecar written.
         """
-        from clmatcap import __version__
-        from clmatcap.decompose.pipeline import CONVENTION, LAYOUT
-        from clmatcap.format.sidecar import SCHEMA_ID, write_json_atomic
+        from clmatcap.format.sidecar import renewed, write_set
         from clmatcap.io.images import write_exr
 
         outdir = Path(outdir)
         outdir.mkdir(parents=True, exist_ok=True)
         size = self.low.size
-        data = copy.deepcopy(self.sidecar) if self.sidecar else {}
-        data["schema"] = SCHEMA_ID
+        data = dict(self.sidecar or {})
         data.setdefault(
             "source",
             {"path": "", "sha256": "0" * 64, "width": 2 * size, "height": 2 * size, "colorspace": "linear"},
         )
         data.setdefault("disk", {"cx": size / 2.0, "cy": size / 2.0, "r": size / 2.0, "origin": "given"})
-        data["paraboloid"] = {
-            "size": size,
-            "width": 2 * size,
-            "height": size,
-            "layout": LAYOUT,
-            "convention": CONVENTION,
-        }
-        data["tool"] = {"name": "clmatcap", "version": __version__}
         data.setdefault("device", "numpy")
         data.setdefault("settings", {})
         data["timings_s"] = {"total": 0.0}
+        data = renewed(data, size)  # this version, this size, a fresh set identity
         components = data.get("components") or {}
-        render = {}
+        render, maps = {}, {}
         for layer in self.layers:
             pmap = bake_rotation(layer.pmap, layer.rotation)
             pmap = resample_map(pmap, size)
@@ -243,171 +235,38 @@ class Appearance:
             components[layer.name] = entry
             if layer.silhouette:
                 render[layer.name] = {"silhouette": dict(layer.silhouette)}
-            write_exr(
-                outdir / f"{stem}.{layer.name}.exr",
-                pmap,
-                attributes={
-                    "clmatcap:schema": SCHEMA_ID,
-                    "clmatcap:layout": LAYOUT,
-                    "clmatcap:size": size,
-                    "clmatcap:component": layer.name,
-                    "clmatcap:base_color": base,
-                    "clmatcap:nu": layer.nu,
-                    "clmatcap:mu": layer.mu,
-                    "clmatcap:version": __version__,
-                },
-            )
+            maps[layer.name] = pmap
         data["components"] = components
         if render:
             data["render"] = render
         else:
             data.pop("render", None)
-        write_json_atomic(outdir / f"{stem}.json", data)
-        return data
-
-
-def _number(value) -> bool:
-    """A finite JSON number (not a bool, not a string that looks like one)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _component_entry(sidecar_path: Path, data: dict, name: str):
-    """``(file, base_color, nu, mu, silhouette)`` of a sidecar's component, checked.
-
-    Raises
-    ------
-    InputError
-        ``PATH: component 'low': mu must be a number in [0, 1]`` and the like.
-    """
-
-    def bad(why: str) -> InputError:
-        return InputError(f"{sidecar_path}: component {name!r}: {why}")
-
-    components = data.get("components")
-    if not isinstance(components, dict):
-        raise InputError(f"{sidecar_path}: not a clmatcap sidecar: no 'components' object")
-    entry = components.get(name)
-    if not isinstance(entry, dict):
-        raise bad("missing (or not an object)")
-    file = entry.get("file")
-    if not isinstance(file, str) or not file.strip():
-        raise bad("file must be the name of its EXR")
-    base = entry.get("base_color")
-    if not isinstance(base, list) or len(base) != 3 or not all(_number(c) for c in base):
-        raise bad("base_color must be a list of 3 numbers")
-    nu, mu = entry.get("nu"), entry.get("mu")
-    if not (_number(nu) and nu >= 0):
-        raise bad("nu must be a number >= 0")
-    if not (_number(mu) and 0.0 <= mu <= 1.0):
-        raise bad("mu must be a number in [0, 1]")
-    render = data.get("render")
-    render = render.get(name) if isinstance(render, dict) else None
-    silhouette = render.get("silhouette") if isinstance(render, dict) else None
-    if silhouette:
-        if not isinstance(silhouette, dict) or not all(
-            _number(silhouette.get(k)) for k in ("theta0", "m1", "alpha1")
-        ):
-            raise InputError(
-                f"{sidecar_path}: render.{name}.silhouette must hold numbers theta0, m1 and alpha1"
-            )
-        silhouette = dict(silhouette)
-    else:
-        silhouette = None
-    return file, [float(c) for c in base], float(nu), float(mu), silhouette
+        return write_set(outdir, stem, data, maps, write_exr)
 
 
 # ------------------------------------------------------------------ map resampling (numpy)
 
 
-def lookup_reference(pmap: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Seamless bilinear lookup of unit directions in a dual paraboloid map (float64 numpy).
-
-    The numpy twin of ``lookup`` in ``kernels/render.cl``.  z ≥ 0 reads the
-    front half, z < 0 the back half.  The four taps are clamped to the half
-    the direction belongs to: near the half's circle they fall on guard-band
-    texels (s² + t² > 1), which hold the directions just across the seam, so
-    the interpolation does not cross the seam wrongly.
-
-    Parameters
-    ----------
-    pmap : numpy.ndarray
-        (S, 2S, C) map.
-    omega : numpy.ndarray
-        (..., 3) unit directions.
-
-    Returns
-    -------
-    numpy.ndarray
-        (..., C) float64 values.
-    """
-    from clmatcap.conventions import direction_to_paraboloid
-
-    pmap = np.asarray(pmap)
-    size = pmap.shape[0]
-    omega = np.asarray(omega, dtype=np.float64)
-    px, py = direction_to_paraboloid(omega, size)
-    front = omega[..., 2] >= 0
-    offset = np.where(front, 0, size)
-    x = px - offset - 0.5
-    y = py - 0.5
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = (x - x0)[..., None]
-    fy = (y - y0)[..., None]
-    x0 = x0.astype(np.int64)
-    y0 = y0.astype(np.int64)
-
-    def tap(ix, iy):
-        ix = np.clip(ix, 0, size - 1) + offset
-        iy = np.clip(iy, 0, size - 1)
-        return pmap[iy, ix].astype(np.float64)
-
-    top = tap(x0, y0) * (1 - fx) + tap(x0 + 1, y0) * fx
-    bottom = tap(x0, y0 + 1) * (1 - fx) + tap(x0 + 1, y0 + 1) * fx
-    return top * (1 - fy) + bottom * fy
-
-
 def bake_rotation(pmap: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """The map of the rotated environment: new(ω) = old(Q⁻¹ω), guard band included."""
-    from clmatcap.conventions import paraboloid_directions
-
     rotation = np.asarray(rotation, dtype=np.float64)
     if np.allclose(rotation, np.eye(3), atol=1e-12):
         return np.asarray(pmap, dtype=np.float32).copy()
     dirs = paraboloid_directions(pmap.shape[0])
-    return lookup_reference(pmap, dirs @ rotation).astype(np.float32)  # row vectors: d Q = (Q^T d)^T
+    return paraboloid_lookup(pmap, dirs @ rotation).astype(np.float32)  # row vectors: d Q = (Q^T d)^T
 
 
 def resample_map(pmap: np.ndarray, size: int) -> np.ndarray:
     """The map at another half size S (bilinear lookups at the new texels' directions)."""
-    from clmatcap.conventions import paraboloid_directions
-
     if pmap.shape[0] == size:
         return np.asarray(pmap, dtype=np.float32)
-    return lookup_reference(pmap, paraboloid_directions(size)).astype(np.float32)
-
-
-def rotation_matrix(axis, degrees: float) -> np.ndarray:
-    """Right-handed rotation by ``degrees`` about ``axis`` ("x", "y", "z" or a 3-vector), Rodrigues."""
-    if isinstance(axis, str):
-        named = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
-        if axis.lower() not in named:
-            raise ValueError(f"axis must be x, y, z or a 3-vector, got {axis!r}")
-        axis = named[axis.lower()]
-    a = np.asarray(axis, dtype=np.float64).reshape(-1)
-    if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) == 0:
-        raise ValueError(f"axis must be a non-zero 3-vector, got {axis!r}")
-    a = a / np.linalg.norm(a)
-    t = math.radians(float(degrees))
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * (k @ k)
+    return paraboloid_lookup(pmap, paraboloid_directions(size)).astype(np.float32)
 
 
 __all__ = [
     "Layer",
     "Appearance",
     "LAYER_NAMES",
-    "lookup_reference",
     "bake_rotation",
     "resample_map",
     "rotation_matrix",

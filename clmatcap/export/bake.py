@@ -57,11 +57,10 @@ GIF_FPS = 12
 
 def default_size(appearance: Appearance) -> int:
     """The bake's side: the input MatCap's disk diameter (the sidecar's), else the map size S."""
-    disk = (appearance.sidecar or {}).get("disk") or {}
-    try:
-        size = int(round(2.0 * float(disk["r"])))
-    except (KeyError, TypeError, ValueError):
-        size = appearance.low.size
+    from clmatcap.format.sidecar import disk_of
+
+    disk = disk_of(appearance.sidecar)
+    size = int(round(2.0 * disk[2])) if disk is not None and disk[2] < 1e6 else appearance.low.size
     return max(8, min(16384, size))
 
 

@@ -36,23 +36,27 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import logging
 import os
+import re
 import tempfile
+import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from clmatcap.edit.appearance import Appearance
-from clmatcap.format.sidecar import VERDICTS, quality_of, reason_text, write_text_atomic
+from clmatcap.errors import InputError
+from clmatcap.format.files import sha256_file, write_text_atomic
+from clmatcap.format.sidecar import REPORT_SCHEMA_ID, SCHEMA_ID, disk_of, load_json
+from clmatcap.format.verdicts import VERDICTS, quality_of, reason_text
 from clmatcap.io.images import srgb_encode, write_image
 
 log = logging.getLogger(__name__)
 
-DECOMPOSITION_SCHEMA = "clmatcap.decomposition/1"
-REPORT_SCHEMA = "clmatcap.report/1"
+DECOMPOSITION_SCHEMA = SCHEMA_ID
+REPORT_SCHEMA = REPORT_SCHEMA_ID
 #: Thumbnail side in pixels (maps are 2× as wide).
 THUMB = 128
 
@@ -83,10 +87,10 @@ def find_files(outdir: str | Path) -> tuple[list[Path], list[Path]]:
         if any(part.startswith(".") or part.endswith("_files") for part in rel.parts[:-1]):
             continue
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            data = load_json(path)
+        except InputError:
             continue
-        schema = data.get("schema") if isinstance(data, dict) else None
+        schema = data.get("schema")
         if schema == DECOMPOSITION_SCHEMA:
             sidecars.append(path)
         elif schema == REPORT_SCHEMA:
@@ -141,7 +145,8 @@ class _Images:
         return None
 
     def url(self, p: Path) -> str:
-        return Path(os.path.relpath(p, self.page_dir)).as_posix()
+        # Percent-encoded: a name with '#', '?' or '%' is a file name, not a fragment, query or escape.
+        return urllib.parse.quote(Path(os.path.relpath(p, self.page_dir)).as_posix())
 
     def put(self, name: str, image: np.ndarray) -> str:
         if self.embed:
@@ -154,7 +159,9 @@ class _Images:
         return self.url(p)
 
 
-def _thumbnails(ctx, app: Appearance, row: Row, images: _Images, *, thumb: int, rotate: str) -> None:
+def _thumbnails(
+    ctx, app: Appearance, row: Row, images: _Images, *, thumb: int, rotate: str, outdir: Path | None = None
+) -> None:
     """Fill ``row.images``: input, low, high, low_map, high_map, rotated."""
     from clmatcap.edit.edits import parse_rotate
     from clmatcap.edit.render import render_sphere
@@ -179,7 +186,7 @@ def _thumbnails(ctx, app: Appearance, row: Row, images: _Images, *, thumb: int, 
         "low_map": _resize(app.low.pmap, thumb // 2, thumb),
         "high_map": _resize(app.high.pmap, thumb // 2, thumb),
     }
-    source = _read_source(row)
+    source = _read_source(row, outdir)
     if source is not None:
         h, w = source.shape[:2]
         scale = thumb / max(h, w)
@@ -188,9 +195,28 @@ def _thumbnails(ctx, app: Appearance, row: Row, images: _Images, *, thumb: int, 
         row.images[k] = images.put(f"{key}.{k}.png", _to_srgb8(image))
 
 
-def _read_source(row: Row) -> np.ndarray | None:
+def _may_show(path: Path, source: dict, outdir: Path | None) -> bool:
+    """Whether the page may show ``path`` as a row's input: a sidecar is untrusted and names any file.
+
+    Allowed: a file under the output folder, or the very file that was
+    converted (its sha256 is the sidecar's ``source.sha256``: a hostile
+    sidecar cannot name a private image without knowing its bytes).
+    """
+    if outdir is not None:
+        real, top = os.path.realpath(path), os.path.realpath(outdir)
+        if real == top or real.startswith(top.rstrip(os.sep) + os.sep):
+            return True
+    digest = source.get("sha256")
+    if not isinstance(digest, str) or not re.fullmatch(r"[0-9a-f]{64}", digest):
+        return False
+    try:
+        return sha256_file(path) == digest
+    except OSError:
+        return False
+
+
+def _read_source(row: Row, outdir: Path | None = None) -> np.ndarray | None:
     """The input MatCap in linear light (layers summed), or None (noted in the row) when it cannot be read."""
-    from clmatcap.errors import InputError
     from clmatcap.io.images import read_matcap
 
     source = _dict(row.data.get("source"))
@@ -200,13 +226,13 @@ def _read_source(row: Row) -> np.ndarray | None:
     if not source.get("path") or not path.is_file():
         row.error = f"input {source.get('path')!r} not found: no input thumbnail"
         return None
-    disk = _dict(row.data.get("disk"))
+    if not _may_show(path, source, outdir):
+        row.error = f"input {source.get('path')!r} is outside the output folder and not the converted file"
+        return None
     settings = _dict(row.data.get("settings"))
     colorspace = settings.get("colorspace") if settings.get("colorspace") in ("srgb", "linear") else "auto"
     try:
-        matcap = read_matcap(
-            path, colorspace=colorspace, disk=(disk["cx"], disk["cy"], disk["r"]) if "r" in disk else None
-        )
+        matcap = read_matcap(path, colorspace=colorspace, disk=disk_of(row.data))
     except (InputError, KeyError, TypeError, ValueError) as exc:
         row.error = f"input not readable: {exc}"
         return None
@@ -315,7 +341,7 @@ def _quality_cell(quality: dict) -> str:
     )
 
 
-def _row_html(row: Row, thumb: int) -> str:
+def _row_html(row: Row, thumb: int, shown=str) -> str:
     comps = _dict(row.data.get("components"))
     low, high = _dict(comps.get("low")), _dict(comps.get("high"))
     total = _dict(row.data.get("timings_s")).get("total")
@@ -335,12 +361,12 @@ def _row_html(row: Row, thumb: int) -> str:
         f"</div>"
         for name, c in (("low", low), ("high", high))
     )
-    warn = "".join(f"<li>{_esc(w)}</li>" for w in warnings)
+    warn = "".join(f"<li>{_esc(shown(w))}</li>" for w in warnings)
     half = thumb // 2
     return (
         f"<tr {attrs}>"
         f'<td class="name"><div>{_esc(row.name)}</div>'
-        f"<small>{_esc(_dict(row.data.get('source')).get('path', ''))}</small></td>"
+        f"<small>{_esc(shown(_dict(row.data.get('source')).get('path', '')))}</small></td>"
         + _quality_cell(quality)
         + _input_cell(row, thumb)
         + f"<td>{_img(row.images.get('low'), thumb, thumb, 'low component')}</td>"
@@ -438,33 +464,66 @@ def _report_files(reports: list[dict]):
                 yield f
 
 
-def _failures_html(reports: list[dict]) -> str:
+def _failures_html(reports: list[dict], shown=str) -> str:
     items = []
     for f in _report_files(reports):
         if f.get("status") in ("failed", "not_started"):
             items.append(
-                f"<li><code>{_esc(f.get('source'))}</code>: {_esc(f.get('status'))}"
-                f"{' — ' + _esc(f.get('reason')) if f.get('reason') else ''}</li>"
+                f"<li><code>{_esc(shown(f.get('source')))}</code>: {_esc(f.get('status'))}"
+                f"{' — ' + _esc(shown(f.get('reason'))) if f.get('reason') else ''}</li>"
             )
     if not items:
         return ""
     return f'<section class="failures"><h2>Failures ({len(items)})</h2><ul>{"".join(items)}</ul></section>'
 
 
+_ABSOLUTE_FOLDERS = re.compile(r"(?<![\w.:~/-])/(?:[^\s/'\"<>|]+/)+")
+
+
+def strip_folders(value) -> str:
+    """``value`` as text, each absolute path in it cut to its last part (``/home/u/a.png`` -> ``a.png``)."""
+    return _ABSOLUTE_FOLDERS.sub("", str(value))
+
+
+def _time_text(rows: list[Row], reports: list[dict]) -> str:
+    """The header's time: the runs' wall time from their reports; else the files' own times, said as such.
+
+    With several workers the files' times add up to more than the run
+    took, so they are not called the run time.
+    """
+    walls = [_finite(_dict(_dict(r).get("totals")).get("seconds")) for r in reports]
+    walls = [w for w in walls if w is not None]
+    if walls:
+        return f", run time {sum(walls):.1f} s" + (f" over {len(walls)} runs" if len(walls) > 1 else "")
+    times = [_finite(_dict(r.data.get("timings_s")).get("total")) or 0.0 for r in rows]
+    return f", {sum(times):.1f} s of conversion summed over files" if rows else ""
+
+
 def render_page(
-    rows: list[Row], reports: list[dict], *, title: str, thumb: int = THUMB, rotate: str = "y=60"
+    rows: list[Row],
+    reports: list[dict],
+    *,
+    title: str,
+    thumb: int = THUMB,
+    rotate: str = "y=60",
+    absolute_paths: bool = False,
 ) -> str:
-    """The page's HTML text for prepared rows (their ``images`` filled) and run reports."""
+    """The page's HTML text for prepared rows (their ``images`` filled) and run reports.
+
+    Without ``absolute_paths``, every absolute path in a shown value (a
+    source, a failure's reason, a warning) is cut to its file name, so that
+    the page can be shared without the local folder layout.
+    """
+    shown = str if absolute_paths else strip_folders
     converted = sum(1 for r in rows)
     failed = sum(1 for f in _report_files(reports) if f.get("status") == "failed")
     verdicts = [quality_of(r.data)["verdict"] for r in rows]
     flagged = "".join(f", {verdicts.count(v)} {v}" for v in ("suspect", "degenerate") if v in verdicts)
-    times = [_finite(_dict(r.data.get("timings_s")).get("total")) or 0.0 for r in rows]
     summary = (
         f"{converted} MatCap(s)"
         + flagged
         + (f", {failed} failure(s)" if failed else "")
-        + (f", {sum(times):.1f} s of conversion" if rows else "")
+        + _time_text(rows, reports)
     )
     head = (
         '<tr><th><button data-key="name">MatCap</button></th>'
@@ -475,7 +534,7 @@ def render_page(
         '<button data-key="nuHigh">ν high</button> · <button data-key="muHigh">µ high</button></th>'
         '<th><button data-key="time">time</button></th><th>warnings</th></tr>'
     )
-    body = "\n".join(_row_html(r, thumb) for r in rows)
+    body = "\n".join(_row_html(r, thumb, shown) for r in rows)
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width,initial-scale=1">'
@@ -485,7 +544,8 @@ def render_page(
         "sRGB, clipped to [0, 1].</p>"
         '<p class="legend"><span style="color:#f0b429">▭ low ROIs</span>'
         '<span style="color:#33d1ff">▭ high ROIs</span><span>○ disk</span></p></header>'
-        f'<main>{_failures_html(reports)}<table><thead>{head}</thead><tbody id="rows">{body}</tbody></table>'
+        f"<main>{_failures_html(reports, shown)}"
+        f'<table><thead>{head}</thead><tbody id="rows">{body}</tbody></table>'
         f'<pre id="selftest-result"></pre></main><script>{_PAGE_JS}</script></body></html>\n'
     )
 
@@ -500,6 +560,7 @@ def write_html_report(
     rotate: str = "y=60",
     embed: bool = False,
     title: str | None = None,
+    absolute_paths: bool = False,
 ) -> Path:
     """Write the library report of a conversion's output folder.
 
@@ -522,6 +583,9 @@ def write_html_report(
     embed : bool, keyword-only
         Thumbnails as data URIs inside the page.
     title : str, keyword-only
+    absolute_paths : bool, keyword-only
+        Show absolute local paths (sources, failures) as they are; by
+        default they are cut to their file names, so the page can be shared.
 
     Returns
     -------
@@ -529,8 +593,6 @@ def write_html_report(
         The page.
     """
     import time
-
-    from clmatcap.errors import InputError
 
     outdir, output = Path(outdir), Path(output)
     if not outdir.is_dir():
@@ -542,10 +604,10 @@ def write_html_report(
     paths = {p.resolve(): p for p in given + found_reports}
     for path in paths.values():
         try:
-            data = json.loads(Path(path).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{path}: not a readable run report: {exc}") from exc
-        if not isinstance(data, dict) or data.get("schema") != REPORT_SCHEMA:
+            data = load_json(path)
+        except InputError as exc:
+            raise InputError(f"{path}: not a readable run report: {str(exc).partition(': ')[2]}") from exc
+        if data.get("schema") != REPORT_SCHEMA:
             raise InputError(f"{path}: not a run report (schema {REPORT_SCHEMA})")
         reports.append(data)
     output.parent.mkdir(parents=True, exist_ok=True)
@@ -564,13 +626,18 @@ def write_html_report(
             continue
         row = Row(name=rel, sidecar=sidecar, data=app.sidecar)
         try:
-            _thumbnails(ctx, app, row, images, thumb=thumb, rotate=rotate)
+            _thumbnails(ctx, app, row, images, thumb=thumb, rotate=rotate, outdir=outdir)
         except Exception as exc:  # noqa: BLE001 - one bad sidecar (a base colour of the wrong type...) never stops the page
             log.warning("%s: no thumbnails: %s", sidecar, exc)
             row.error = f"no thumbnails: {type(exc).__name__}: {exc}"
         rows.append(row)
     page = render_page(
-        rows, reports, title=title or f"clmatcap report: {outdir.name or outdir}", thumb=thumb, rotate=rotate
+        rows,
+        reports,
+        title=title or f"clmatcap report: {outdir.name or outdir}",
+        thumb=thumb,
+        rotate=rotate,
+        absolute_paths=absolute_paths,
     )
     # A new temporary file (O_EXCL, random name) renamed onto the page: nothing planted beside
     # the page, a symlink at an old fixed temporary name included, is written through.
@@ -581,4 +648,4 @@ def write_html_report(
     return output
 
 
-__all__ = ["write_html_report", "render_page", "find_files", "Row", "THUMB"]
+__all__ = ["write_html_report", "render_page", "find_files", "strip_folders", "Row", "THUMB"]
