@@ -20,7 +20,7 @@ def coverage(w: int, h: int, cx: float, cy: float, r: float, ss: int = 4) -> np.
 
 
 def shaded_sphere(w, h, cx, cy, r, *, colour=(0.8, 0.5, 0.3), background=(0.0, 0.0, 0.0), noise=0.0, seed=0):
-    """Linear RGB of a Lambert-shaded sphere (light from the upper left, some ambient) over a flat background."""
+    """Linear RGB of a Lambert-shaded sphere (light from the upper left, some ambient), flat background."""
     i = np.arange(w) + 0.5
     j = np.arange(h) + 0.5
     u = (i[None, :] - cx) / r

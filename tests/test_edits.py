@@ -202,7 +202,7 @@ def test_paint_puts_a_stroke_under_the_pixel(ctx):
     out = render_sphere(ctx, only(app, "high"), N, edits=[edit])
     assert np.linalg.norm(peak(out) - np.array([90.5, 40.5])) < 1.5
     assert out[40, 90, :3].min() > 0.2
-    with pytest.raises(ValueError, match="edit 0 .*'at'"):
+    with pytest.raises(ValueError, match="edit 1 .*'at'"):
         apply_edits(ctx, app, [{**edit, "at": [1, 1]}])
 
 
@@ -250,8 +250,8 @@ def test_saved_edits_render_the_same(ctx, tmp_path):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        ({"op": "spin"}, "edit 1: 'op' must be one of"),
-        ({"op": "rotate", "axis": "y"}, "edit 1 \\(rotate\\): field 'degrees': required"),
+        ({"op": "spin"}, "edit 2: 'op' must be one of"),
+        ({"op": "rotate", "axis": "y"}, "edit 2 \\(rotate\\): field 'degrees': required"),
         ({"op": "color", "component": "middle"}, "field 'component'"),
         ({"op": "mix", "source": "x.json"}, "field 'component': mix replaces one layer"),
         ({"op": "mix", "component": "low", "source": "missing.json"}, "field 'source'.*not found"),

@@ -179,7 +179,7 @@ def test_bad_manifest_on_the_command_line_is_a_usage_error(tmp_path):
 
 
 def test_manifest_run_applies_defaults_overrides_and_globs(tmp_path):
-    """A real conversion: globs pick the files, [defaults] and [[file]] reach the sidecars, skip is honoured."""
+    """A real conversion: globs pick the files, [defaults] and [[file]] reach the sidecars, skip holds."""
     from clmatcap.validation.bench import write_case
 
     lib = tmp_path / "lib"

@@ -41,8 +41,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from clmatcap.errors import ClmatcapError
-from clmatcap.options import CHOICES, RIM_BAND_MAX
+from clmatcap.errors import SettingsError, UsageError, one_line, os_error_reason
+from clmatcap.settings import Settings, check_setting
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -68,11 +68,10 @@ SETTING_KEYS = (
 TOP_KEYS = ("description", "output", "inputs", "exclude", "builtin", "defaults", "file")
 DEFAULT_KEYS = SETTING_KEYS + ("keep_layers",)
 FILE_KEYS = ("path", "skip", "note") + SETTING_KEYS
-_CHOICES = CHOICES
 _GLOB_CHARS = re.compile(r"[*?\[]")
 
 
-class ManifestError(ClmatcapError, ValueError):
+class ManifestError(UsageError):
     """A manifest cannot be used; the message is ``FILE:LINE: reason`` on one line."""
 
 
@@ -316,67 +315,19 @@ class _Checker:
                 )
 
     def setting(self, key: str, value, table, index):
-        """Validate one settings value and return it in the form Settings takes."""
-
-        def bad(expected: str):
-            return self.fail(f"{key} must be {expected}, got {value!r}", table, index, key)
-
-        if key == "paraboloid_size":
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise bad("an integer")
-            if not 8 <= value <= 8192:
-                raise bad("within 8..8192")
-            return value
-        if key in _CHOICES:
-            if value not in _CHOICES[key]:
-                raise bad("one of " + ", ".join(repr(c) for c in _CHOICES[key]))
-            return value
-        if key == "rim_band":
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise bad("a number of pixels")
-            if not 0 <= value <= RIM_BAND_MAX:
-                raise bad(f"within 0..{RIM_BAND_MAX:g}")
-            return float(value)
-        if key in ("separate", "keep_layers", "skip"):
+        """Validate one value by the settings model (or a manifest-only flag) and return it as stored."""
+        if key in ("keep_layers", "skip"):
             if not isinstance(value, bool):
-                raise bad("true or false")
+                raise self.fail(f"{key} must be true or false, got {value!r}", table, index, key)
             return value
-        if key == "disk":
-            if (
-                not isinstance(value, list)
-                or len(value) != 3
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-            ):
-                raise bad("[CX, CY, R] (three numbers, pixels)")
-            if not value[2] > 0:
-                raise bad("a disk with a positive radius")
-            return tuple(float(v) for v in value)
-        if key in ("rois_low", "rois_high"):
-            if not isinstance(value, list):
-                raise bad("a list of [X0, Y0, X1, Y1] boxes")
-            boxes = []
-            for box in value:
-                if (
-                    not isinstance(box, list)
-                    or len(box) != 4
-                    or not all(isinstance(v, int) and not isinstance(v, bool) for v in box)
-                ):
-                    raise bad("a list of [X0, Y0, X1, Y1] integer boxes")
-                x0, y0, x1, y1 = box
-                if x1 <= x0 or y1 <= y0:
-                    raise self.fail(
-                        f"{key}: box {box} is empty (X1 > X0 and Y1 > Y0 needed; end exclusive)",
-                        table,
-                        index,
-                        key,
-                    )
-                boxes.append(tuple(box))
-            return tuple(boxes)
         if key == "note":
             if not isinstance(value, str):
-                raise bad("a string")
+                raise self.fail(f"note must be a string, got {value!r}", table, index, key)
             return value
-        raise self.fail(f"unknown key {key!r}", table, index, key)
+        try:
+            return check_setting(key, value)
+        except SettingsError as exc:
+            raise self.fail(str(exc), table, index, key) from exc
 
     def paths(self, key: str, value, table=None, index=None) -> list[str]:
         items = [value] if isinstance(value, str) else value
@@ -385,13 +336,105 @@ class _Checker:
         return items
 
 
+def _read_toml(path: Path) -> tuple[str, dict]:
+    """The manifest's text (UTF-8, a byte order mark allowed) and its parsed TOML."""
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = os_error_reason(exc) if isinstance(exc, OSError) else f"not UTF-8 text ({exc.reason})"
+        raise ManifestError(f"{path}: cannot read manifest: {reason}") from exc
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        message = one_line(exc)
+        m = re.search(r"\(at line (\d+), column (\d+)\)", message)
+        if m:
+            message = message[: m.start()].strip()
+            raise ManifestError(
+                f"{path}:{m.group(1)}: invalid TOML: {message} (column {m.group(2)})"
+            ) from exc
+        raise ManifestError(f"{path}: invalid TOML: {message}") from exc
+
+
+def _top_level(check: _Checker, data: dict, absolute) -> dict:
+    """description, output, inputs, exclude and builtin, checked (paths made absolute)."""
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise check.fail("description must be a string", key="description")
+    output = data.get("output")
+    if output is not None:
+        if not isinstance(output, str) or not output:
+            raise check.fail("output must be a folder path (a string)", key="output")
+        output = Path(absolute(output))
+    inputs = []
+    if "inputs" in data:
+        line = key_line(check.text, None, None, "inputs")
+        inputs = [(absolute(item), line) for item in check.paths("inputs", data["inputs"])]
+    exclude = [absolute(p) for p in check.paths("exclude", data["exclude"])] if "exclude" in data else []
+    builtin = data.get("builtin")
+    if builtin is False:
+        builtin = None
+    elif builtin is not None and builtin is not True:
+        if not isinstance(builtin, list) or not all(isinstance(b, str) and b for b in builtin):
+            raise check.fail("builtin must be true, false or a list of names", key="builtin")
+    if not inputs and not builtin:
+        raise ManifestError(f"{check.path}: the manifest names no inputs (set `inputs` or `builtin`)")
+    return {
+        "description": description,
+        "output": output,
+        "inputs": inputs,
+        "exclude": exclude,
+        "builtin": builtin,
+    }
+
+
+def _defaults(check: _Checker, data: dict) -> tuple[dict, bool]:
+    """The [defaults] table as Settings values, and keep_layers."""
+    defaults_data = data.get("defaults", {})
+    if not isinstance(defaults_data, dict):
+        raise check.fail("defaults must be a table ([defaults])", key="defaults")
+    check.keys(defaults_data, DEFAULT_KEYS, "defaults")
+    defaults = {k: check.setting(k, v, "defaults", None) for k, v in defaults_data.items()}
+    keep_layers = bool(defaults.pop("keep_layers", False))
+    try:
+        Settings(**defaults)
+    except SettingsError as exc:
+        raise check.fail(str(exc), "defaults") from exc
+    return defaults, keep_layers
+
+
+def _file_rules(check: _Checker, data: dict, absolute) -> list[FileRule]:
+    """The [[file]] tables, checked, in order."""
+    files = data.get("file", [])
+    if not isinstance(files, list) or not all(isinstance(f, dict) for f in files):
+        raise check.fail("file must be an array of tables ([[file]])", key="file")
+    rules = []
+    for index, entry in enumerate(files):
+        check.keys(entry, FILE_KEYS, "file", index)
+        if "path" not in entry:
+            raise check.fail("needs a `path` (a path or glob relative to the manifest)", "file", index)
+        patterns = tuple(absolute(p) for p in check.paths("path", entry["path"], "file", index))
+        settings = {k: check.setting(k, v, "file", index) for k, v in entry.items() if k in SETTING_KEYS}
+        rules.append(
+            FileRule(
+                patterns=patterns,
+                regexes=tuple(glob_regex(normalise(p)) for p in patterns),
+                settings=settings,
+                skip=check.setting("skip", entry["skip"], "file", index) if "skip" in entry else False,
+                note=check.setting("note", entry["note"], "file", index) if "note" in entry else None,
+                line=key_line(check.text, "file", index, None),
+            )
+        )
+    return rules
+
+
 def load_manifest(path: str | os.PathLike) -> Manifest:
     """Read and check a manifest.
 
     Parameters
     ----------
     path : path-like
-        The TOML file.
+        The TOML file (UTF-8; a byte order mark is allowed).
 
     Returns
     -------
@@ -404,22 +447,7 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
         wrong value; the message names the file and line.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ManifestError(f"{path}: cannot read manifest: {exc}") from exc
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        message = str(exc)
-        m = re.search(r"\(at line (\d+), column (\d+)\)", message)
-        if m:
-            message = message[: m.start()].strip()
-            raise ManifestError(
-                f"{path}:{m.group(1)}: invalid TOML: {message} (column {m.group(2)})"
-            ) from exc
-        raise ManifestError(f"{path}: invalid TOML: {message}") from exc
-
+    text, data = _read_toml(path)
     check = _Checker(path, text)
     check.keys(data, TOP_KEYS)
     base = path.parent
@@ -427,81 +455,15 @@ def load_manifest(path: str | os.PathLike) -> Manifest:
     def absolute(p: str) -> str:
         return os.path.normpath(os.path.join(os.path.abspath(base), os.path.expanduser(p)))
 
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise check.fail("description must be a string", key="description")
-
-    output = data.get("output")
-    if output is not None:
-        if not isinstance(output, str) or not output:
-            raise check.fail("output must be a folder path (a string)", key="output")
-        output = Path(absolute(output))
-
-    inputs = []
-    if "inputs" in data:
-        for item in check.paths("inputs", data["inputs"]):
-            inputs.append((absolute(item), key_line(text, None, None, "inputs")))
-    exclude = [absolute(p) for p in check.paths("exclude", data["exclude"])] if "exclude" in data else []
-
-    builtin = data.get("builtin")
-    if builtin is False:
-        builtin = None
-    elif builtin is not None and builtin is not True:
-        if not isinstance(builtin, list) or not all(isinstance(b, str) and b for b in builtin):
-            raise check.fail("builtin must be true, false or a list of names", key="builtin")
-    if not inputs and not builtin:
-        raise ManifestError(f"{path}: the manifest names no inputs (set `inputs` or `builtin`)")
-
-    defaults_data = data.get("defaults", {})
-    if not isinstance(defaults_data, dict):
-        raise check.fail("defaults must be a table ([defaults])", key="defaults")
-    check.keys(defaults_data, DEFAULT_KEYS, "defaults")
-    defaults = {k: check.setting(k, v, "defaults", None) for k, v in defaults_data.items()}
-    keep_layers = bool(defaults.pop("keep_layers", False))
-    try:
-        _settings_type()(**defaults)
-    except ValueError as exc:
-        raise check.fail(str(exc), "defaults") from exc
-
-    rules = []
-    files = data.get("file", [])
-    if not isinstance(files, list) or not all(isinstance(f, dict) for f in files):
-        raise check.fail("file must be an array of tables ([[file]])", key="file")
-    for index, entry in enumerate(files):
-        check.keys(entry, FILE_KEYS, "file", index)
-        if "path" not in entry:
-            raise check.fail("needs a `path` (a path or glob relative to the manifest)", "file", index)
-        patterns = tuple(absolute(p) for p in check.paths("path", entry["path"], "file", index))
-        settings = {k: check.setting(k, v, "file", index) for k, v in entry.items() if k in SETTING_KEYS}
-        skip = check.setting("skip", entry["skip"], "file", index) if "skip" in entry else False
-        note = check.setting("note", entry["note"], "file", index) if "note" in entry else None
-        rules.append(
-            FileRule(
-                patterns=patterns,
-                regexes=tuple(glob_regex(normalise(p)) for p in patterns),
-                settings=settings,
-                skip=skip,
-                note=note,
-                line=key_line(text, "file", index, None),
-            )
-        )
+    top = _top_level(check, data, absolute)
+    defaults, keep_layers = _defaults(check, data)
     return Manifest(
         path=path,
-        output=output,
-        inputs=inputs,
-        exclude=exclude,
-        builtin=builtin,
         defaults=defaults,
         keep_layers=keep_layers,
-        rules=rules,
-        description=description,
+        rules=_file_rules(check, data, absolute),
+        **top,
     )
-
-
-def _settings_type():
-    from clmatcap.decompose.pipeline import Settings  # imported late: it brings in pyopencl
-
-    return Settings
 
 
 __all__ = [

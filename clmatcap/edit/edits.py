@@ -37,7 +37,10 @@ Each edit is an object with ``"op"``; ``"component"`` is ``"low"``,
 
 Painted colours and lights are in the map's units: rendered times α0.  The
 lobe passed to the painting functions is the map-space (1 + µ)²ν.
-Validation errors are ValueError naming the edit's index and field.
+Every other field is an error (a typo such as ``"sat"`` for ``"saturation"``
+would otherwise be ignored).  Validation errors are
+:class:`clmatcap.errors.EditError` (a ValueError) naming the edit's position,
+counted from 1, and its field.
 """
 
 from __future__ import annotations
@@ -50,27 +53,48 @@ from pathlib import Path
 
 import numpy as np
 
-from clmatcap.conventions import mu_of_nu
-from clmatcap.edit.appearance import LAYER_NAMES, Appearance, Layer, resample_map, rotation_matrix
+from clmatcap.conventions import mu_of_nu, rotation_matrix
+from clmatcap.edit.appearance import LAYER_NAMES, Appearance, Layer, resample_map
+from clmatcap.errors import EditError, os_error_reason
 
 log = logging.getLogger(__name__)
 
 OPS = ("rotate", "color", "intensity", "roughness", "silhouette", "mix", "paint", "light", "texture")
+#: The fields each op takes, besides "op" and "component".
+FIELDS = {
+    "rotate": ("axis", "degrees"),
+    "color": ("hue", "saturation", "value"),
+    "intensity": ("scale",),
+    "roughness": ("variance",),
+    "silhouette": ("theta0", "m1", "alpha1"),
+    "mix": ("source",),
+    "paint": ("color", "variance", "direction", "at", "size"),
+    "light": ("image", "colorspace", "direction", "angular_size"),
+    "texture": ("image", "colorspace"),
+}
 
 
 class _Edit:
     """Field access with errors that name the edit."""
 
     def __init__(self, index: int, data):
+        number = index + 1  # people count entries from 1
         if not isinstance(data, dict):
-            raise ValueError(f"edit {index}: must be an object with 'op', got {type(data).__name__}")
-        self.index, self.data = index, data
+            raise EditError(f"edit {number}: must be an object with 'op', got {type(data).__name__}")
+        self.index, self.position, self.data = index, number, data
         self.op = data.get("op")
-        if self.op not in OPS:
-            raise ValueError(f"edit {index}: 'op' must be one of {', '.join(OPS)}, got {self.op!r}")
+        if not isinstance(self.op, str) or self.op not in OPS:
+            raise EditError(f"edit {number}: 'op' must be one of {', '.join(OPS)}, got {self.op!r}")
+        allowed = ("op", "component") + FIELDS[self.op]
+        for key in data:
+            if key not in allowed:
+                expected = ", ".join(allowed)
+                raise EditError(
+                    f"edit {number} ({self.op}): unknown field {key!r} (expected one of: {expected})"
+                )
 
     def fail(self, name: str, why: str):
-        raise ValueError(f"edit {self.index} ({self.op}): field {name!r}: {why}")
+        raise EditError(f"edit {self.position} ({self.op}): field {name!r}: {why}")
 
     def number(self, name: str, default=None, *, low=None, high=None) -> float:
         value = self.data.get(name, default)
@@ -119,37 +143,73 @@ class _Edit:
         return p
 
 
+def validate_edits(edits) -> None:
+    """Check every edit's op and field names (not yet their values), before any work is done.
+
+    Raises
+    ------
+    EditError
+        An entry is not an object, has an unknown op or an unknown field; the
+        message names its position, counted from 1.
+    """
+    for index, data in enumerate(edits):
+        _Edit(index, data)
+
+
 def load_edits(path: str | Path) -> list[dict]:
-    """Read an edit list from a JSON file (a list, or an object with ``"edits"``)."""
+    """Read an edit list from a JSON file (a list, or an object with ``"edits"``) and check its fields.
+
+    Parameters
+    ----------
+    path : path-like
+        UTF-8 JSON (a byte order mark is allowed).
+
+    Returns
+    -------
+    list of dict
+
+    Raises
+    ------
+    EditError
+        The file is not JSON text, not a list of edits, or an entry has an
+        unknown op or field; the message starts with the path.
+    OSError
+        The file cannot be read.
+    """
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        from clmatcap.errors import InputError
-
-        raise InputError(f"{path}: not a readable JSON edit list: {exc}") from exc
+        text = path.read_bytes().decode("utf-8-sig")
+        data = json.loads(text)
+    except OSError as exc:
+        raise EditError(f"{path}: cannot read the edit file: {os_error_reason(exc)}") from exc
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise EditError(f"{path}: not a JSON edit list: {' '.join(str(exc).split())}") from exc
     if isinstance(data, dict):
         data = data.get("edits")
     if not isinstance(data, list):
-        from clmatcap.errors import InputError
-
-        raise InputError(f'{path}: an edit file holds a JSON list of edits (or {{"edits": [...]}})')
+        raise EditError(f'{path}: an edit file holds a JSON list of edits (or {{"edits": [...]}})')
+    try:
+        validate_edits(data)
+    except EditError as exc:
+        raise EditError(f"{path}: {exc}") from exc
     return data
 
 
 def parse_rotate(spec: str) -> dict:
     """``AXIS=DEG`` (e.g. ``y=30``, ``x=-45``, ``1,1,0=20``) as a rotate edit."""
     if "=" not in spec:
-        raise ValueError(f"rotation {spec!r}: expected AXIS=DEGREES, e.g. y=30")
+        raise EditError(f"rotation {spec!r}: expected AXIS=DEGREES, e.g. y=30")
     axis, _, deg = spec.partition("=")
     axis = axis.strip().lower()
     try:
         degrees = float(deg)
         parsed = axis if axis in ("x", "y", "z") else [float(v) for v in axis.split(",")]
     except ValueError:
-        raise ValueError(f"rotation {spec!r}: expected AXIS=DEGREES with AXIS x, y, z or X,Y,Z") from None
+        raise EditError(f"rotation {spec!r}: expected AXIS=DEGREES with AXIS x, y, z or X,Y,Z") from None
     if not isinstance(parsed, str) and len(parsed) != 3:
-        raise ValueError(f"rotation {spec!r}: an axis vector has 3 components")
+        raise EditError(f"rotation {spec!r}: an axis vector has 3 components")
+    if not math.isfinite(degrees) or (not isinstance(parsed, str) and not all(map(math.isfinite, parsed))):
+        raise EditError(f"rotation {spec!r}: the axis and the angle must be finite numbers")
     return {"op": "rotate", "axis": parsed, "degrees": degrees, "component": "both"}
 
 
@@ -322,10 +382,11 @@ def apply_edits(ctx, appearance: Appearance, edits, *, base_dir: str | Path | No
 
     Raises
     ------
-    ValueError
-        An edit is malformed; the message names its index and field.
+    EditError
+        An edit is malformed; the message names its position (from 1) and field.
     """
     base = Path(base_dir) if base_dir is not None else Path.cwd()
+    validate_edits(edits)  # every name checked before the first edit runs
     out = appearance.copy()
     for index, data in enumerate(edits):
         e = _Edit(index, data)
@@ -336,8 +397,8 @@ def apply_edits(ctx, appearance: Appearance, edits, *, base_dir: str | Path | No
             layer = _APPLY[e.op](e, out.layer(name), ctx, base)
             layer.name = name
             setattr(out, name, layer)
-        log.debug("edit %d: %s on %s", index, e.op, ", ".join(names))
+        log.debug("edit %d: %s on %s", index + 1, e.op, ", ".join(names))
     return out
 
 
-__all__ = ["apply_edits", "load_edits", "parse_rotate", "map_lobe", "OPS"]
+__all__ = ["apply_edits", "load_edits", "validate_edits", "parse_rotate", "map_lobe", "OPS", "FIELDS"]

@@ -54,6 +54,9 @@ The result says how the disk was found (``method``: ``"alpha"``,
 ``"given"`` for a disk passed in), its support, and why.  Flat images,
 highlights on a background of the sphere's own colour, and spheres touching
 the frame all give the inscribed disk.
+
+Size: about 700 lines, one module because its steps (ray profiles, circle
+fits, the outline test) serve only the one ordered rule above.
 """
 
 from __future__ import annotations
@@ -359,7 +362,7 @@ def _spill(fg: np.ndarray, cx: float, cy: float, r: float) -> float:
 
 
 def _crossings(prof: np.ndarray, in_frame: np.ndarray, off: np.ndarray, level: np.ndarray):
-    """Per ray, the offset where ``prof`` falls through ``level`` (inside → outside) nearest to 0; NaN if none."""
+    """Per ray, the offset where ``prof`` falls through ``level`` (inside → outside) nearest 0; else NaN."""
     above = prof > level[:, None]
     flips = above[:, :-1] & ~above[:, 1:] & in_frame[:, 1:]
     far = np.where(flips, np.abs(off[:-1])[None, :], np.inf)
@@ -505,7 +508,7 @@ def _corner_colours(planes: list[np.ndarray], linear: list[np.ndarray]):
 
 
 def _outline(rays: _Rays, circle, colours: list[np.ndarray], tau: float, encoding: str):
-    """A thin flat ring just inside the circle, ending in a sharp step: (cx, cy, r, width) of its inner edge, or None."""
+    """A thin flat ring inside the circle ending in a sharp step: its inner edge (cx, cy, r, w) or None."""
     cx, cy, r = circle
     w_max = max(3.0, OUTLINE_MAX_FRACTION * r)
     step_px = 0.25
@@ -588,10 +591,13 @@ def _disk(circle, w: int, h: int) -> Disk:
     return Disk(float(cx), float(cy), float(r), int(w), int(h))
 
 
-def detect_disk(
+def detect_disk(  # noqa: C901
     rgb: np.ndarray, *, alpha: np.ndarray | None = None, encoding: str = "linear"
 ) -> DiskDetection:
     """Find the sphere's disk in a MatCap (the rule is in the module docstring).
+
+    Complexity: the module docstring's rule is an ordered fallback (alpha, background,
+    outline, inscribed), each step with its acceptance test; kept as one readable sequence.
 
     Parameters
     ----------

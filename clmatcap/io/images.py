@@ -36,6 +36,10 @@ Writing
 :func:`write_image` (8-bit sRGB PNG/JPEG/TIFF previews, or EXR) write to a
 temporary name in the target folder and ``os.replace`` it: a file appears
 whole or not at all, and a failed write leaves the old file in place.
+
+Size: about 1000 lines, kept as one module because reading and writing share
+the OpenImageIO error handling, the sRGB curve and the pixel budget, and every
+other module imports its image functions from here.
 """
 
 from __future__ import annotations
@@ -56,7 +60,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from clmatcap.conventions import Disk
-from clmatcap.errors import InputError
+from clmatcap.errors import BudgetError, InputError
 from clmatcap.io.disk import DiskDetection, detect_disk
 
 log = logging.getLogger(__name__)
@@ -67,6 +71,15 @@ MAX_SIDE = 16384
 MIN_DISK_RADIUS = 8.0
 #: A given disk may overhang the frame by this much (rounding of measured values).
 DISK_FIT_TOLERANCE_PX = 0.5
+
+#: Pixel budget when none is given: the largest data or display window read (2048² px).  A worker's
+#: memory is about 200 MB plus 550 bytes per input pixel (measured on the convert pipeline), so
+#: this default bounds one worker near 2.5 GB; ``--max-pixels`` (or :data:`MAX_PIXELS_ENV`) raises it.
+DEFAULT_MAX_PIXELS = 1 << 22
+#: Environment variable holding the pixel budget (inherited by worker processes).
+MAX_PIXELS_ENV = "CLMATCAP_MAX_PIXELS"
+#: Largest map clmatcap writes (2S x S with S = 8192): reading its own maps never needs more.
+MAX_MAP_PIXELS = 2 * 8192 * 8192
 
 COLORSPACES = ("auto", "srgb", "linear")
 _HALF_MAX = 65504.0
@@ -384,7 +397,48 @@ def _sha256(path: Path) -> tuple[str, bytes]:
 _INT_TYPES = {"uint8": (np.uint8, 255.0), "uint16": (np.uint16, 65535.0)}
 
 
-def _read_pixels(path: Path) -> tuple[np.ndarray, oiio.ImageSpec, str, int]:
+def pixel_budget() -> int:
+    """The pixel budget in force: :data:`MAX_PIXELS_ENV` when set to a positive integer, else the default."""
+    text = os.environ.get(MAX_PIXELS_ENV, "").strip()
+    if text:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+        if value > 0:
+            return value
+        log.warning("%s=%r is not a positive integer; using %d", MAX_PIXELS_ENV, text, DEFAULT_MAX_PIXELS)
+    return DEFAULT_MAX_PIXELS
+
+
+def check_pixel_budget(path: str | os.PathLike, spec: oiio.ImageSpec, max_pixels: int | None = None) -> None:
+    """Refuse an image whose data or display window holds more pixels than the budget, from its header.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (for the message).
+    spec : OpenImageIO.ImageSpec
+        Its header, as opened (no pixels read yet).
+    max_pixels : int, optional
+        The budget; default :func:`pixel_budget`.
+
+    Raises
+    ------
+    BudgetError
+        One line naming the file, the window, its size and how to raise the budget.
+    """
+    budget = pixel_budget() if max_pixels is None else int(max_pixels)
+    windows = (("data", spec.width, spec.height), ("display", spec.full_width, spec.full_height))
+    for name, w, h in windows:
+        if w > 0 and h > 0 and w * h > budget:
+            raise BudgetError(
+                f"{path}: {name} window is {w}x{h} = {w * h} px, over the pixel budget of {budget} px "
+                "(raise it with --max-pixels N)"
+            )
+
+
+def _read_pixels(path: Path, max_pixels: int | None = None) -> tuple[np.ndarray, oiio.ImageSpec, str, int]:
     """Pixels of subimage 0 (integer types kept native), the spec, the format name, subimage count."""
     oiio.geterror()  # clear anything an earlier call left behind
     config = oiio.ImageSpec()
@@ -401,6 +455,7 @@ def _read_pixels(path: Path) -> tuple[np.ndarray, oiio.ImageSpec, str, int]:
         w, h = max(spec.width, spec.full_width), max(spec.height, spec.full_height)
         if w > MAX_SIDE or h > MAX_SIDE:
             raise InputError(f"{path}: image is {w}x{h} px, larger than {MAX_SIDE} px a side")
+        check_pixel_budget(path, spec, max_pixels)
         if spec.width <= 0 or spec.height <= 0 or spec.nchannels <= 0:
             raise InputError(
                 f"{path}: image has no pixels ({spec.width}x{spec.height}, {spec.nchannels} channels)"
@@ -481,53 +536,14 @@ def _parse_disk(disk: object, width: int, height: int, path: Path) -> Disk:
     tol = DISK_FIT_TOLERANCE_PX
     if cx - r < -tol or cy - r < -tol or cx + r > width + tol or cy + r > height + tol:
         raise InputError(
-            f"{path}: the given disk (cx={cx:g}, cy={cy:g}, r={r:g}) does not fit in the {width}x{height} image"
+            f"{path}: the given disk (cx={cx:g}, cy={cy:g}, r={r:g}) does not fit in the "
+            f"{width}x{height} image"
         )
     return Disk(float(cx), float(cy), float(r), width, height)
 
 
-def read_matcap(
-    path: str | os.PathLike,
-    *,
-    colorspace: str = "auto",
-    disk: Disk | Sequence[float] | None = None,
-    separate: bool = False,
-) -> MatCap:
-    """Read a MatCap image into linear light and find its sphere.
-
-    Parameters
-    ----------
-    path : str or path-like
-        Any image OpenImageIO reads.
-    colorspace : {"auto", "srgb", "linear"}
-        How the stored values are encoded.  ``"auto"``: float data (EXR, HDR,
-        float TIFF) is linear; integer data follows the file's colour-space
-        tag and is sRGB when it has none.  ``"srgb"``/``"linear"`` force it.
-    disk : (cx, cy, r) or Disk, optional
-        The sphere's disk in pixels (the CLI's ``--disk CX,CY,R``); default:
-        fitted to a varying alpha, else detected against the background, else
-        the disk inscribed in the image (:func:`clmatcap.io.disk.detect_disk`).
-    separate : bool
-        Drop the artist's diffuse/specular layers (``rgb``, their sum, is
-        kept) so that the pipeline separates the components itself.
-
-    Returns
-    -------
-    MatCap
-
-    Raises
-    ------
-    InputError
-        The file is missing, empty, not an image, truncated or corrupt, over
-        :data:`MAX_SIDE` px a side, its disk has a radius under
-        :data:`MIN_DISK_RADIUS` px, or the given disk does not fit in it.
-        The message starts with the path and is one line.
-    ValueError
-        ``colorspace`` or ``disk`` is malformed.
-    """
-    if colorspace not in COLORSPACES:
-        raise ValueError(f"colorspace must be one of {COLORSPACES}, got {colorspace!r}")
-    path = Path(path)
+def _file_digest(path: Path) -> tuple[int, str, bytes]:
+    """Size, sha256 and first bytes of an input; one-line InputError when missing, empty or unreadable."""
     if not path.exists():
         raise InputError(f"{path}: no such file")
     if path.is_dir():
@@ -539,16 +555,28 @@ def read_matcap(
         sha256, head = _sha256(path)
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    return size, sha256, head
 
-    warnings: list[str] = []
-    pixels, spec, fmt, subimages = _read_pixels(path)
-    names = list(spec.channelnames) or [f"channel{i}" for i in range(spec.nchannels)]
-    if subimages > 1:
-        warnings.append(f"{subimages} subimages; only the first is read")
-    pixels = _place_in_display_window(pixels, spec, warnings)
-    native = _INT_TYPES.get(str(pixels.dtype))  # None: read as float
 
-    # Colour space (what the stored values encode).
+@dataclass(frozen=True)
+class _Encoding:
+    """What the stored values encode, and why clmatcap thinks so."""
+
+    encoding: str  # "srgb", "linear" or "gamma"
+    gamma: float | None
+    origin: str  # "file" tag, "format" rule, "default" assumption, or "user"
+    tag: str
+    chunks: list[str]
+
+    @property
+    def name(self) -> str:
+        return f"gamma{self.gamma:g}" if self.encoding == "gamma" else self.encoding
+
+
+def _choose_encoding(
+    path: Path, spec: oiio.ImageSpec, fmt: str, head: bytes, colorspace: str, warnings: list[str]
+) -> _Encoding:
+    """The encoding of the stored values: the user's, the format's rule, the file's tag, or the default."""
     tag = spec.get_string_attribute("oiio:ColorSpace", "")
     tag_gamma = spec.get_float_attribute("oiio:Gamma", 0.0)
     chunks = _png_colour_chunks(head) if fmt == "png" else []
@@ -572,33 +600,27 @@ def read_matcap(
             warnings.append(f"{tag_warning}; assuming {encoding}")
     if origin == "default":
         log.info("%s: no colour-space tag; taking the %s values as %s", path, spec.format, encoding)
-    colorspace_name = f"gamma{gamma:g}" if encoding == "gamma" else encoding
+    return _Encoding(encoding, gamma, origin, tag, chunks)
 
-    # Channels.
-    try:
-        chosen = _select_channels(names, spec.alpha_channel, warnings)
-    except ValueError as exc:
-        raise InputError(f"{path}: {exc} in channels {names}") from exc
 
-    orientation = spec.get_int_attribute("Orientation", 1)
+def _planes(pixels: np.ndarray, chosen: dict, enc: _Encoding, orientation: int, warnings: list[str]):
+    """Linear rgb, the (low, high) layers or None, the varying alpha or None, and the alpha's kind."""
+    native = _INT_TYPES.get(str(pixels.dtype))  # None: read as float
 
     def plane(indices: Sequence[int], *, colour: bool) -> np.ndarray:
         sub = pixels[:, :, list(indices)]
-        out = _decode(sub, native, encoding if colour else "linear", gamma)
+        out = _decode(sub, native, enc.encoding if colour else "linear", enc.gamma)
         return np.ascontiguousarray(_reorient(out, orientation))
 
+    layers: tuple[np.ndarray, np.ndarray] | None = None
     if "layers" in chosen:
         low = plane(chosen["layers"][0], colour=True)
         high = plane(chosen["layers"][1], colour=True)
         rgb = low + high  # float32: rgb == low + high exactly
-        layers: tuple[np.ndarray, np.ndarray] | None = (low, high)
+        layers = (low, high)
     else:
         rgb = plane(chosen["rgb"], colour=True)
-        layers = None
-    height, width = rgb.shape[:2]
-
-    alpha = None
-    alpha_kind = "none"
+    alpha, alpha_kind = None, "none"
     if chosen["alpha"]:
         a = plane(chosen["alpha"], colour=False).max(axis=2)
         lo, hi = float(a.min()), float(a.max())
@@ -609,17 +631,17 @@ def read_matcap(
         else:
             alpha_kind = "varying"
             alpha = np.ascontiguousarray(a, dtype=np.float32)
+    return rgb, layers, alpha, alpha_kind
 
-    for name, arr in [("rgb", rgb)] + ([] if layers is None else [("low", layers[0]), ("high", layers[1])]):
-        if not np.all(np.isfinite(arr)):
-            raise InputError(f"{path}: {name} holds NaN or infinite values")
 
-    # The sphere.
+def _find_sphere(path: Path, rgb, alpha, disk, enc: _Encoding, warnings: list[str]) -> DiskDetection:
+    """The given disk (checked against the frame), else the detected one; refuses a too small disk."""
+    height, width = rgb.shape[:2]
     if disk is not None:
         found = DiskDetection(_parse_disk(disk, width, height, path), "given", None, "given by the caller")
     else:
         # Anti-aliased edges blend in the stored values: sRGB/gamma files in their encoding.
-        found = detect_disk(rgb, alpha=alpha, encoding="linear" if encoding == "linear" else "srgb")
+        found = detect_disk(rgb, alpha=alpha, encoding="linear" if enc.encoding == "linear" else "srgb")
         if found.warning:
             warnings.append(found.warning)
     if found.disk.r < MIN_DISK_RADIUS:
@@ -627,6 +649,76 @@ def read_matcap(
             f"{path}: no usable disk: radius {found.disk.r:g} px in a {width}x{height} image "
             f"(at least {MIN_DISK_RADIUS:g} px needed)"
         )
+    return found
+
+
+def read_matcap(
+    path: str | os.PathLike,
+    *,
+    colorspace: str = "auto",
+    disk: Disk | Sequence[float] | None = None,
+    separate: bool = False,
+    max_pixels: int | None = None,
+) -> MatCap:
+    """Read a MatCap image into linear light and find its sphere.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Any image OpenImageIO reads.
+    colorspace : {"auto", "srgb", "linear"}
+        How the stored values are encoded.  ``"auto"``: float data (EXR, HDR,
+        float TIFF) is linear; integer data follows the file's colour-space
+        tag and is sRGB when it has none.  ``"srgb"``/``"linear"`` force it.
+    disk : (cx, cy, r) or Disk, optional
+        The sphere's disk in pixels (the CLI's ``--disk CX,CY,R``); default:
+        fitted to a varying alpha, else detected against the background, else
+        the disk inscribed in the image (:func:`clmatcap.io.disk.detect_disk`).
+    separate : bool
+        Drop the artist's diffuse/specular layers (``rgb``, their sum, is
+        kept) so that the pipeline separates the components itself.
+    max_pixels : int, optional
+        Pixel budget for the data and display windows, checked from the
+        header before any pixel is read (default :func:`pixel_budget`).
+
+    Returns
+    -------
+    MatCap
+
+    Raises
+    ------
+    InputError
+        The file is missing, empty, not an image, truncated or corrupt, over
+        :data:`MAX_SIDE` px a side or over the pixel budget (:class:`BudgetError`),
+        its disk has a radius under
+        :data:`MIN_DISK_RADIUS` px, or the given disk does not fit in it.
+        The message starts with the path and is one line.
+    ValueError
+        ``colorspace`` or ``disk`` is malformed.
+    """
+    if colorspace not in COLORSPACES:
+        raise ValueError(f"colorspace must be one of {COLORSPACES}, got {colorspace!r}")
+    path = Path(path)
+    size, sha256, head = _file_digest(path)
+
+    warnings: list[str] = []
+    pixels, spec, fmt, subimages = _read_pixels(path, max_pixels)
+    names = list(spec.channelnames) or [f"channel{i}" for i in range(spec.nchannels)]
+    if subimages > 1:
+        warnings.append(f"{subimages} subimages; only the first is read")
+    pixels = _place_in_display_window(pixels, spec, warnings)
+    enc = _choose_encoding(path, spec, fmt, head, colorspace, warnings)
+    try:
+        chosen = _select_channels(names, spec.alpha_channel, warnings)
+    except ValueError as exc:
+        raise InputError(f"{path}: {exc} in channels {names}") from exc
+    orientation = spec.get_int_attribute("Orientation", 1)
+    rgb, layers, alpha, alpha_kind = _planes(pixels, chosen, enc, orientation, warnings)
+    height, width = rgb.shape[:2]
+    for name, arr in [("rgb", rgb)] + ([] if layers is None else [("low", layers[0]), ("high", layers[1])]):
+        if not np.all(np.isfinite(arr)):
+            raise InputError(f"{path}: {name} holds NaN or infinite values")
+    found = _find_sphere(path, rgb, alpha, disk, enc, warnings)
 
     vmin = float(min(rgb.min(), *(layer.min() for layer in layers))) if layers else float(rgb.min())
     vmax = float(rgb.max())
@@ -644,10 +736,10 @@ def read_matcap(
         "channels": names,
         "pixel_type": str(spec.format),
         "bits_per_sample": int(bits),
-        "colorspace": colorspace_name,
-        "colorspace_origin": origin,  # "file" tag, "format" rule, "default" assumption, or "user"
-        "colorspace_tag": tag or None,
-        "png_colour_chunks": chunks if fmt == "png" else None,
+        "colorspace": enc.name,
+        "colorspace_origin": enc.origin,
+        "colorspace_tag": enc.tag or None,
+        "png_colour_chunks": enc.chunks if fmt == "png" else None,
         "alpha": alpha_kind,
         "layers": ["diffuse", "specular"] if "layers" in chosen else None,
         "layers_used": layers is not None and not separate,
@@ -668,7 +760,7 @@ def read_matcap(
         layers = None
     for w in warnings:
         log.warning("%s: %s", path, w)
-    return MatCap(path, rgb, layers, alpha, found.disk, colorspace_name, source, warnings)
+    return MatCap(path, rgb, layers, alpha, found.disk, enc.name, source, warnings)
 
 
 # ----------------------------------------------------------------------------- writing
@@ -880,10 +972,13 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, colorspace: str =
     _write_atomic(path, lambda tmp: _oiio_write(tmp, path, spec, q))
 
 
-def read_float(path: str | os.PathLike, *, what: str = "image") -> tuple[np.ndarray, oiio.ImageSpec]:
-    """Subimage 0 as stored, read as float32 (H, W, C) (integers scaled to [0, 1], no colour transform), and its spec.
+def read_float(
+    path: str | os.PathLike, *, what: str = "image", max_pixels: int | None = None
+) -> tuple[np.ndarray, oiio.ImageSpec]:
+    """Subimage 0 as stored, as float32 (H, W, C) (integers scaled to [0, 1], uncoloured); and the spec.
 
-    Raises InputError (one line, starting with the path) when the file cannot be read.
+    Raises InputError (one line, starting with the path) when the file cannot be read, and
+    BudgetError when its header asks for more than ``max_pixels`` (default :func:`pixel_budget`).
     """
     path = Path(path)
     oiio.geterror()
@@ -892,6 +987,7 @@ def read_float(path: str | os.PathLike, *, what: str = "image") -> tuple[np.ndar
         raise InputError(f"{path}: cannot read {what}: {_one_line(_oiio_error(None))}")
     try:
         spec = inp.spec()
+        check_pixel_budget(path, spec, max_pixels)
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
         err = _oiio_error(inp, None)
         if pixels is None or err:
@@ -922,7 +1018,7 @@ def read_exr(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
     InputError
         The file cannot be read.
     """
-    a, spec = read_float(path)
+    a, spec = read_float(path, max_pixels=max(pixel_budget(), MAX_MAP_PIXELS))
     attributes: dict = {}
     for p in spec.extra_attribs:
         value = p.value

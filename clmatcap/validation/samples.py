@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clmatcap.errors import UsageError
 from clmatcap.io.images import write_exr
 from clmatcap.validation.synth import Primitive, demo_matcap, primitive_matcap
 
@@ -47,13 +48,30 @@ BUILTIN: dict[str, Callable[[], np.ndarray]] = {
 
 
 def write_builtin_samples(outdir: str | Path, names: Sequence[str] | None = None) -> list[Path]:
-    """Write the built-in MatCaps (all, or those named) as ``outdir/NAME.exr``; returns the paths."""
+    """Write the built-in MatCaps (all, or those named) as ``outdir/NAME.exr``.
+
+    Parameters
+    ----------
+    outdir : path-like
+        Created if missing.
+    names : sequence of str, optional
+        Names from :data:`BUILTIN` (default: all of them).
+
+    Returns
+    -------
+    list of pathlib.Path
+
+    Raises
+    ------
+    UsageError
+        An unknown name (a ValueError).
+    """
     outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
     names = list(BUILTIN) if names is None else list(names)
     unknown = [n for n in names if n not in BUILTIN]
     if unknown:
-        raise ValueError(f"unknown built-in sample(s) {unknown}; available: {', '.join(BUILTIN)}")
+        raise UsageError(f"unknown built-in sample(s) {unknown}; available: {', '.join(BUILTIN)}")
+    outdir.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in names:
         path = outdir / f"{name}.exr"
