@@ -32,9 +32,12 @@
  */
 #include "common.h"
 
-#define MIN_SAMPLES 5
-#define N_OUT 8
-#define DERIV_BALANCE 0.9f
+/* Constants come from clmatcap/decompose/signatures.py as build options
+ * (signature_program): the fewest samples a window needs, the rows per pixel
+ * of the output, and the least balance of R' that holds a single edge. */
+#if !defined(MIN_SAMPLES) || !defined(N_OUT) || !defined(DERIV_BALANCE)
+#error "build signatures.cl with -DMIN_SAMPLES, -DN_OUT and -DDERIV_BALANCE (clmatcap.decompose.signatures)"
+#endif
 
 /* exp(-x) for 0 <= x < ~80, inline (the exp built-in is an out-of-line call
  * on PoCL): 2^y with y = -x log2(e) split into round(y) and a fraction in

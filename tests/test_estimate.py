@@ -1,4 +1,4 @@
-"""Filter-parameter estimation (paper §3): signature kernel vs numpy, Fig. 4 analysis, Fig. 5 accuracy, ROIs."""
+"""Filter-parameter estimation (paper §3): signature kernel vs numpy, Fig. 4 analysis, Fig. 5, ROIs."""
 
 from __future__ import annotations
 
@@ -7,27 +7,26 @@ import math
 import sys
 
 import numpy as np
+import pyopencl as cl
 import pytest
 
 from clmatcap.conventions import Disk, disk_mask, luminance, mu_of_nu, normal_to_pixel, unwarp
-from clmatcap.decompose.estimate import (
+from clmatcap.decompose import signatures
+from clmatcap.decompose.estimate import NU_FALLBACK, ComponentEstimate, base_color, estimate_component
+from clmatcap.decompose.rois import SATURATION_LEVEL, find_roi_candidates, noise_level
+from clmatcap.decompose.signatures import (
     DERIV_BALANCE_MIN,
-    NU_FALLBACK,
-    SATURATION_LEVEL,
     SIGNALS,
-    ComponentEstimate,
     _corrected,
     analyse_signature,
     analysis_ceiling,
     analysis_floor,
-    base_color,
     compute_signatures,
-    estimate_component,
-    find_roi_candidates,
-    noise_level,
+    signature_program,
     signatures_reference,
     window_ladder,
 )
+from clmatcap.opencl.device import kernel_dir
 from clmatcap.validation.synth import Primitive, demo_components, primitive_matcap
 
 
@@ -141,6 +140,27 @@ def test_signature_kernel_extra_rows_match_numpy_reference(ctx):
     k = int(np.searchsorted(sig.epsilons, 0.5))
     assert abs(sig.derivative_centre[0, k]) < 0.02
     assert sig.variation[0, -1] == pytest.approx(0.5, rel=0.05)
+
+
+def test_signature_kernel_takes_its_constants_from_python(ctx):
+    """signatures.cl has no defaults of its own: built without the Python constants it fails."""
+    source = (kernel_dir() / "signatures.cl").read_text(encoding="utf-8")
+    with pytest.raises(cl.Error, match="DMIN_SAMPLES"):
+        cl.Program(ctx, source).build(options=[f"-I{kernel_dir()}"])
+    program = signature_program(ctx)
+    assert program.get_info(cl.program_info.KERNEL_NAMES) == "signatures"
+
+
+def test_min_samples_reaches_the_kernel(ctx, monkeypatch):
+    """The kernel reads MIN_SAMPLES from the Python module: raising it there empties short windows."""
+    lum, disk = _test_image(64)
+    pixels = np.array([[32, 32], [40, 20], [20, 50], [45, 25]])
+    base = compute_signatures(ctx, lum, disk, pixels)
+    monkeypatch.setattr(signatures, "MIN_SAMPLES", 41)
+    fewer = compute_signatures(ctx, lum, disk, pixels)
+    ref = signatures_reference(lum, disk, pixels)  # the reference reads the patched constant too
+    assert np.isnan(fewer.value).sum() > np.isnan(base.value).sum()
+    np.testing.assert_array_equal(np.isnan(fewer.value), np.isnan(ref.value))
 
 
 def test_signatures_of_no_pixels(ctx):
@@ -285,7 +305,7 @@ def test_fig5_accuracy_at_three_resolutions(ctx):
         assert np.median(errs) <= 0.05, (size, errs)
         assert np.max(errs) <= 0.15, (size, errs)
     # independent of resolution
-    for kind, theta, phi, var in FIG5:
+    for kind, theta, _phi, var in FIG5:
         nus = [results[(size, kind, theta, var)] for size in (128, 256, 512)]
         assert (max(nus) - min(nus)) / var <= 0.05, (kind, var, nus)
 

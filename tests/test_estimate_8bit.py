@@ -54,7 +54,7 @@ _errors_cache: dict[tuple[int, int, str, int], list[float]] = {}
 
 
 def _errors(ctx, size: int, width: int, signal: str, *, shift: int = 0) -> list[float]:
-    """|ν / truth - 1| of the nine primitives in ``width``-pixel boxes (the feature ``shift`` px off centre)."""
+    """|ν / truth - 1| of the nine primitives in ``width``-pixel boxes (the feature ``shift`` px off)."""
     key = (size, width, signal, shift)
     if key not in _errors_cache:
         _errors_cache[key] = _measure(ctx, size, width, signal, shift)

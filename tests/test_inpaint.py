@@ -12,9 +12,9 @@ import pytest
 
 from clmatcap import conventions
 from clmatcap.conventions import Disk, paraboloid_directions
+from clmatcap.decompose import inpaint
 from clmatcap.decompose.inpaint import inpaint_blind_spot, poisson_fill, radial_guidance
 from clmatcap.decompose.paraboloid import unwarp_to_paraboloid
-from clmatcap.decompose import inpaint
 
 log = logging.getLogger(__name__)
 

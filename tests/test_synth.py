@@ -10,6 +10,7 @@ from scipy.special import erf
 
 from clmatcap.conventions import (
     Disk,
+    bilinear,
     disk_mask,
     from_theta_phi,
     luminance,
@@ -18,7 +19,7 @@ from clmatcap.conventions import (
     unwarp,
     warp,
 )
-from clmatcap.decompose.estimate import base_color, bilinear_in_disk
+from clmatcap.decompose.estimate import base_color
 from clmatcap.validation.synth import DEMO_PEAK, Primitive, demo_components, demo_matcap, primitive_matcap
 
 
@@ -164,7 +165,7 @@ def test_demo_specular_has_variance_nu_along_theta():
     phi_k = math.atan2(n_star[1], n_star[0])
     t = np.linspace(theta_k - 0.45, theta_k + 0.45, 901)
     x, y = normal_to_pixel(from_theta_phi(t, np.full_like(t, phi_k)), disk)
-    prof, ok = bilinear_in_disk(luminance(d["high"]), disk, x, y)
+    prof, ok = bilinear(luminance(d["high"]), x, y, usable=disk_mask(disk))
     assert ok.all()
     w = prof - prof.min()
     mean = np.sum(w * t) / np.sum(w)

@@ -62,6 +62,9 @@ guidance; this keeps the fill ≥ 0 wherever the input is).  Unknown texels of
 the front half (guard-band corners whose direction lies in the blind spot, and
 lookups that missed the disk's rim) take the bilinear sample of the inpainted
 back half at their direction, so the map is seamless across the halves.
+
+One module for the fill (about 670 lines): the Poisson solve, its guidance and
+the closed form for large discs share their boundary tables and caches.
 """
 
 from __future__ import annotations
@@ -381,7 +384,7 @@ class _AngleTable:
 
 
 def _boundary_table(image: np.ndarray, unknown: np.ndarray, centre: tuple[float, float] | None):
-    """Known 4-neighbours of Ω, polar axes about the centre, and the angular table of their colours and radii."""
+    """Known 4-neighbours of Ω, polar axes about the centre, and the angular table of their colours, radii."""
     h, w = unknown.shape
     boundary = ~unknown & ndi.binary_dilation(unknown)  # known 4-neighbours of Ω
     if not boundary.any():
@@ -536,23 +539,6 @@ def disc_fill(
     return out
 
 
-def _sample_half(half: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Bilinear samples of an (S, S, C) image at continuous coordinates (centres at +.5), clamped."""
-    h, w = half.shape[:2]
-    x = np.clip(x - 0.5, 0.0, w - 1.0)
-    y = np.clip(y - 0.5, 0.0, h - 1.0)
-    i0 = np.minimum(np.floor(x).astype(np.int64), w - 2 if w > 1 else 0)
-    j0 = np.minimum(np.floor(y).astype(np.int64), h - 2 if h > 1 else 0)
-    i1, j1 = np.minimum(i0 + 1, w - 1), np.minimum(j0 + 1, h - 1)
-    ax, ay = (x - i0)[:, None], (y - j0)[:, None]
-    return (
-        (1 - ax) * (1 - ay) * half[j0, i0]
-        + ax * (1 - ay) * half[j0, i1]
-        + (1 - ax) * ay * half[j1, i0]
-        + ax * ay * half[j1, i1]
-    )
-
-
 def _is_large_disc(unknown: np.ndarray, centre: tuple[float, float]) -> bool:
     """A blind spot big enough to be worth the closed form, and shaped like the disc it assumes."""
     count = int(unknown.sum())
@@ -588,14 +574,16 @@ def _reach_the_back(pmap: np.ndarray, known: np.ndarray, size: int) -> tuple[np.
     out = ~front_known & (rho > 0)
     scale = np.minimum(1.0, inner / np.maximum(rho[out], 1e-12))
     xs, ts = s[out] * scale, t[out] * scale
-    front[out] = _sample_half(front, (xs + 1.0) * 0.5 * size, (1.0 - ts) * 0.5 * size)
+    front[out] = conventions.bilinear(front, (xs + 1.0) * 0.5 * size, (1.0 - ts) * 0.5 * size)
     known[:, :size] = True
     jb, ib = np.nonzero(~known[:, size:])
     omega = conventions.texel_directions(ib + size, jb, size)
     ahead = omega[:, 2] >= 0.0
     fs = omega[ahead, 0] / (1.0 + omega[ahead, 2])
     ft = omega[ahead, 1] / (1.0 + omega[ahead, 2])
-    pmap[jb[ahead], size + ib[ahead]] = _sample_half(front, (fs + 1.0) * 0.5 * size, (1.0 - ft) * 0.5 * size)
+    pmap[jb[ahead], size + ib[ahead]] = conventions.bilinear(
+        front, (fs + 1.0) * 0.5 * size, (1.0 - ft) * 0.5 * size
+    )
     known[jb[ahead], size + ib[ahead]] = True
     if not known[:, size:].any():
         raise ValueError("inpaint_blind_spot: the back half has no known texel and no guard band")
@@ -681,5 +669,7 @@ def inpaint_blind_spot(
         omega = conventions.texel_directions(i, j, size)
         denom = np.maximum(1.0 - omega[:, 2], 1e-12)
         bs, bt = omega[:, 0] / denom, omega[:, 1] / denom
-        result[j, i] = _sample_half(result[:, size:], (bs + 1.0) * 0.5 * size, (1.0 - bt) * 0.5 * size)
+        result[j, i] = conventions.bilinear(
+            result[:, size:], (bs + 1.0) * 0.5 * size, (1.0 - bt) * 0.5 * size
+        )
     return result

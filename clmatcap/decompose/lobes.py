@@ -1,7 +1,7 @@
 """Filter variances by fitting the paper's forward model to the whole MatCap (§3, automatic ROIs).
 
 The paper measures ν at a few user-chosen pixels with variance signatures
-(:mod:`clmatcap.decompose.estimate`).  That needs a sharp light in the right place and
+(:mod:`clmatcap.decompose.signatures`).  That needs a sharp light in the right place and
 cannot reach the wide lobes of a diffuse component: a window wide enough to
 hold a lobe of ν ≈ 0.8 rad² (std 51°) is wider than the visible hemisphere.
 Without a user, clmatcap instead fits the model of §3 itself to every trusted
@@ -37,6 +37,21 @@ Fit
     it).  A fit at the noise floor ends the search.  A component given on
     its own (an artist's layer) is fitted with one filter.
 
+    The search over basins runs on every other sample (when at least
+    ``SEARCH_SAMPLES_MIN`` remain), and its best result is refined once on
+    all of them: which basin is best shows at half the density, and the
+    final refinement gives the full-density answer.  The Jacobian is the
+    variable-projection one (Golub and Pereyra): the derivative of the
+    residual with the amplitudes re-solved, taken with the set of non-zero
+    amplitudes held, analytic in the light angles and by forward
+    differences in ν (µ(ν) has a kink where it reaches 0).  It costs one
+    small solve where differencing the residual cost one NNLS per
+    parameter.  Each NNLS starts from the last one's set of non-zero
+    amplitudes, which the KKT test usually confirms at once.
+
+    One module for the model, its Jacobian and the search (about 680
+    lines): they are read together.
+
 Samples
     Disk pixels, taken on a grid thinned so that about ``SAMPLES_TARGET``
     remain (point samples, so the thinning adds no blur), but never so thin
@@ -61,7 +76,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage, optimize
 
-from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu
+from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +102,8 @@ MAX_EVALUATIONS = 150
 # ν to a part in 10⁴ is far finer than any MatCap tells it.
 REFINE_TOL = 1e-5
 STARTS_REFINED = 2
+# The search over basins uses every other sample when at least this many would remain.
+SEARCH_SAMPLES_MIN = 1500
 # A fit whose mean squared residual is within this factor of the noise variance is final.
 NOISE_FLOOR = 1.5
 
@@ -112,12 +129,13 @@ def _dirs(angles: np.ndarray) -> np.ndarray:
     return np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
 
 
-def _warped(theta: np.ndarray, phi: np.ndarray, nu: float) -> tuple[np.ndarray, float]:
-    """warp(n, µ(ν)) of the samples (N, 3), and the lobe's variance (1 + µ)²ν around it."""
+def _warped_trig(theta: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, nu: float):
+    """warp(n, µ(ν)) of the samples (N, 3) at polar angles θ and azimuths φ (given by their cosine
+    and sine, which do not change during a fit), and the lobe's variance (1 + µ)²ν around it."""
     mu = mu_of_nu(nu)
     t = (1.0 + mu) * theta
     s = np.sin(t)
-    return np.stack([s * np.cos(phi), s * np.sin(phi), np.cos(t)], axis=-1), (1.0 + mu) ** 2 * nu
+    return np.stack([s * cos_phi, s * sin_phi, np.cos(t)], axis=-1), (1.0 + mu) ** 2 * nu
 
 
 def _gaussians(warped: tuple[np.ndarray, float], lights: np.ndarray) -> np.ndarray:
@@ -176,10 +194,15 @@ def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     return out
 
 
-def _peaks(image: np.ndarray, disk: Disk, trusted: np.ndarray, count: int) -> list[tuple[int, int]]:
-    """Up to ``count`` local maxima (row, col) of a smoothed image, brightest first, well apart."""
+def _peaks(
+    image: np.ndarray, disk: Disk, trusted: np.ndarray, count: int, *, weight: np.ndarray | None = None
+) -> list[tuple[int, int]]:
+    """Up to ``count`` local maxima (row, col) of a smoothed image, brightest first, well apart.
+
+    ``weight`` is the smoothed ``trusted`` mask, when the caller has it already.
+    """
     sm = ndimage.gaussian_filter(np.where(trusted, image, 0.0), 1.0)
-    w = ndimage.gaussian_filter(trusted.astype(np.float64), 1.0)
+    w = ndimage.gaussian_filter(trusted.astype(np.float64), 1.0) if weight is None else weight
     sm = np.where(trusted & (w > 0.5), sm / np.maximum(w, 1e-9), -np.inf)
     top = float(np.max(sm)) if np.isfinite(sm).any() else 0.0
     if not top > 0.0:
@@ -200,8 +223,7 @@ def _peaks(image: np.ndarray, disk: Disk, trusted: np.ndarray, count: int) -> li
 
 
 def _pixel_normal(disk: Disk, row: int, col: int) -> np.ndarray:
-    u = (col + 0.5 - disk.cx) / disk.r
-    v = (disk.cy - row - 0.5) / disk.r
+    u, v = pixel_uv(col, row, disk)
     return np.array([u, v, math.sqrt(max(0.0, 1.0 - u * u - v * v))])
 
 
@@ -216,28 +238,395 @@ def nonnegative_lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     scipy's ``nnls`` works on the tall matrix itself and costs 100× more here,
     where the fit calls this thousands of times with under ten columns.
     """
-    gram, rhs = a.T @ a, a.T @ b
+    return _nnls_normal(a.T @ a, a.T @ b)[0]
+
+
+def _nnls_normal(
+    gram: np.ndarray, rhs: np.ndarray, free: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
+    """The active-set NNLS of :func:`nonnegative_lstsq` on its normal equations, and its ridge.
+
+    ``free`` is the set of columns to start from (all by default): the fit's
+    designs change little from one call to the next, and the last answer's
+    set usually is the answer, which the KKT test below confirms in one solve.
+    """
     n = gram.shape[0]
     ridge = 1e-12 * max(float(np.trace(gram)) / max(n, 1), 1e-300)
-    free = np.ones(n, bool)
+    free = np.ones(n, bool) if free is None else free.copy()
     x = np.zeros(n)
+    limit = 1e-12 * max(float(np.abs(rhs).max()), 1e-300)
     for _ in range(2 * n + 1):
         x[:] = 0.0
         idx = np.flatnonzero(free)
         if idx.size == 0:
             break
-        sub = gram[np.ix_(idx, idx)] + ridge * np.eye(idx.size)
+        sub = gram[idx[:, None], idx]
+        sub.flat[:: idx.size + 1] += ridge
         x[idx] = np.linalg.solve(sub, rhs[idx])
         if np.all(x[idx] >= 0.0):
             # KKT: no dropped column would lower the cost if freed
             grad = rhs - gram @ x
-            back = (~free) & (grad > 1e-12 * max(float(np.abs(rhs).max()), 1e-300))
+            back = (~free) & (grad > limit)
             if not back.any():
                 break
             free[np.argmax(np.where(back, grad, -np.inf))] = True
             continue
         free[idx[x[idx] < 0.0]] = False
-    return np.maximum(x, 0.0)
+    return np.maximum(x, 0.0), ridge
+
+
+class _Model:
+    """The §3 model on the samples, for the variable-projection search of :func:`fit_lobes`.
+
+    Parameters z are (logit-scaled ν per filter, θ and φ per light); the
+    amplitudes are solved for (NNLS), so ``residual(z)`` is the weighted
+    misfit of the best amplitudes.  The design at the last z is kept, since
+    MINPACK asks for the residual and then the Jacobian at the same point.
+    """
+
+    def __init__(self, theta, phi, data, filters, weight_scale):
+        self.theta, self.phi, self.data = theta, phi, data
+        self._trig = (np.cos(phi), np.sin(phi))
+        self._warps: dict[float, tuple[np.ndarray, float]] = {}
+        self.filters = filters
+        self.nfilt = len(filters)
+        self.weight_scale = weight_scale
+        self.ambient = "low" in filters
+        bounds = np.array([NU_LOW_BOUNDS if f == "low" else NU_HIGH_BOUNDS for f in filters])
+        self.log_lo, self.log_span = np.log(bounds[:, 0]), np.log(bounds[:, 1] / bounds[:, 0])
+        self._key = None
+        self._free = None
+        self.evaluations = 0
+
+    # ν is searched on a logistic scale between its bounds, so the search is
+    # unconstrained and MINPACK's Levenberg-Marquardt (QR, no SVD per step)
+    # does it; angles need no bounds.
+    def params(self, z: np.ndarray) -> np.ndarray:
+        """(ν per filter, angles) of search parameters z."""
+        nf = self.nfilt
+        nu = np.exp(self.log_lo + self.log_span / (1.0 + np.exp(-np.clip(z[:nf], -30, 30))))
+        return np.concatenate([nu, z[nf:]])
+
+    def unparams(self, nu: np.ndarray) -> np.ndarray:
+        """The search coordinates of ν per filter."""
+        frac = np.clip((np.log(nu) - self.log_lo) / self.log_span, 1e-6, 1 - 1e-6)
+        return np.log(frac / (1.0 - frac))
+
+    def warped(self, nu: float) -> tuple[np.ndarray, float]:
+        """:func:`_warped_trig` of the samples, kept for the last few ν (a held ν is asked for often)."""
+        hit = self._warps.get(nu)
+        if hit is None:
+            if len(self._warps) >= 8:
+                self._warps.pop(next(iter(self._warps)))
+            hit = self._warps[nu] = _warped_trig(self.theta, *self._trig, nu)
+        return hit
+
+    def blocks(self, p: np.ndarray) -> list[np.ndarray]:
+        """Lobe columns (N, K) per filter for parameters p = (ν per filter, angles)."""
+        lights = _dirs(p[self.nfilt :])
+        return [_gaussians(self.warped(float(p[i])), lights) for i in range(self.nfilt)]
+
+    def design(self, blocks: list[np.ndarray]) -> np.ndarray:
+        """The design matrix: the ambient column (with a low filter), then the lobes of each filter."""
+        cols = ([np.ones((self.data.size, 1))] if self.ambient else []) + list(blocks)
+        return np.hstack(cols)
+
+    def solve(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Amplitudes ≥ 0, residual a x - data, and the NNLS ridge, warm-started from the last solve."""
+        free = self._free if self._free is not None and self._free.size == a.shape[1] else None
+        coef, ridge = _nnls_normal(a.T @ a, a.T @ self.data, free)
+        self._free = coef > 0.0
+        return coef, a @ coef - self.data, ridge
+
+    def _at(self, z: np.ndarray):
+        key = z.tobytes()
+        if key != self._key:
+            p = self.params(z)
+            blocks = self.blocks(p)
+            a = self.design(blocks)
+            coef, r, ridge = self.solve(a)
+            self._key, self._state = key, (p, blocks, a, coef, r, ridge)
+            self.evaluations += 1
+        return self._state
+
+    def residual(self, z: np.ndarray) -> np.ndarray:
+        """Weighted residual of the best amplitudes at z."""
+        return self._at(z)[4] / self.weight_scale
+
+    def cost(self, z: np.ndarray) -> float:
+        """The sum of squared weighted residuals at z."""
+        return float(np.sum(self.residual(z) ** 2))
+
+    def _angle_slopes(self, p: np.ndarray, blocks: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per filter, dG/dθ and dG/dφ of every light's column (N, K each), analytic."""
+        nf = self.nfilt
+        th, ph = p[nf::2], p[nf + 1 :: 2]
+        # d l / d θ and d l / d φ of each light, (K, 3)
+        dl_dth = np.stack([np.cos(th) * np.cos(ph), np.cos(th) * np.sin(ph), -np.sin(th)], axis=-1)
+        dl_dph = np.stack([-np.sin(th) * np.sin(ph), np.sin(th) * np.cos(ph), np.zeros_like(th)], axis=-1)
+        lights = _dirs(p[nf:])
+        slopes = []
+        for f in range(nf):
+            omega, var = self.warped(float(p[f]))
+            x = np.clip(omega @ lights.T, -1.0, 1.0)
+            ang = np.arccos(x)
+            sin = np.sqrt(1.0 - x * x)
+            # G = exp(-a²/2v), a = acos(ω·l): dG/dl = G a / (v sin a) ω, with a / sin a → 1 at a = 0
+            ratio = np.where(ang < 1e-4, 1.0 + ang * ang / 6.0, ang / np.maximum(sin, 1e-12))
+            scale = blocks[f] * ratio / var
+            slopes.append((scale * (omega @ dl_dth.T), scale * (omega @ dl_dph.T)))
+        return slopes
+
+    def _nu_slope(self, z: np.ndarray, p: np.ndarray, blocks: list[np.ndarray], f: int) -> np.ndarray:
+        """dG/dz of filter f's block (N, K) for its ν coordinate: forward differences (µ(ν) has a kink)."""
+        step = 1e-4 * max(1.0, abs(float(z[f])))
+        z1 = z.copy()
+        z1[f] += step
+        nu1 = float(self.params(z1)[f])
+        return (_gaussians(self.warped(nu1), _dirs(p[self.nfilt :])) - blocks[f]) / step
+
+    def jacobian(self, z: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
+        """The variable-projection Jacobian of the residual (columns ``which``, default all).
+
+        With the active set F of the amplitudes fixed, (A_FᵀA_F + λ) dc = -dA_Fᵀ r - A_Fᵀ dA c and
+        dr = dA c + A_F dc (Golub and Pereyra's derivative of the projection): one small solve
+        for all parameters instead of one NNLS per parameter.  A ν moves its filter's block of
+        columns, an angle its light's column in each block.
+        """
+        p, blocks, a, coef, r, ridge = self._at(z)
+        which = np.arange(z.size) if which is None else np.asarray(which)
+        nf, off = self.nfilt, int(self.ambient)
+        k = blocks[0].shape[1]
+        n, m = a.shape
+        used = coef > 0.0
+        free = np.flatnonzero(used)
+        pos = np.full(m, -1)
+        pos[free] = np.arange(free.size)
+        dac = np.zeros((n, z.size))  # dA c
+        dar = np.zeros((free.size, z.size))  # dA_Fᵀ r
+        for f in range(nf):
+            cols = off + f * k + np.arange(k)
+            live = used[cols]
+            c_f = coef[cols]
+            if f in which:
+                d = self._nu_slope(z, p, blocks, f)
+                dac[:, f] = d @ c_f
+                dar[pos[cols[live]], f] = d[:, live].T @ r
+        if np.any(which >= nf):
+            for f, (d_th, d_ph) in enumerate(self._angle_slopes(p, blocks)):
+                cols = off + f * k + np.arange(k)
+                live = used[cols]
+                c_f = coef[cols]
+                for angle, d in enumerate((d_th, d_ph)):
+                    idx = nf + 2 * np.arange(k) + angle
+                    dac[:, idx] += d * c_f
+                    dar[pos[cols[live]], idx[live]] += d[:, live].T @ r
+        dac, dar = dac[:, which], dar[:, which]
+        if free.size:
+            af = a[:, free]
+            gram = af.T @ af
+            gram.flat[:: free.size + 1] += ridge
+            dc = -np.linalg.solve(gram, dar + af.T @ dac)
+            dr = dac + af @ dc
+        else:
+            dr = dac
+        return dr / self.weight_scale
+
+
+def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None):
+    """Levenberg-Marquardt from z0 over the free parameters (a bool mask; all by default)."""
+    if free is None:
+        fun, jac, x0 = model.residual, model.jacobian, z0
+    else:
+        which = np.flatnonzero(free)
+
+        def full(x):
+            z = z0.copy()
+            z[free] = x
+            return z
+
+        def fun(x):
+            return model.residual(full(x))
+
+        def jac(x):
+            return model.jacobian(full(x), which)
+
+        x0 = z0[free]
+    try:
+        res = optimize.least_squares(
+            fun,
+            x0,
+            jac=jac,
+            method="lm",
+            x_scale="jac",
+            max_nfev=MAX_EVALUATIONS,
+            xtol=REFINE_TOL,
+            ftol=REFINE_TOL,
+        )
+    except (ValueError, np.linalg.LinAlgError) as exc:  # degenerate design
+        log.debug("lobe fit from %s failed: %s", model.params(z0)[: model.nfilt], exc)
+        return None
+    if free is not None:
+        res.x = full(res.x)
+    log.debug(
+        "from ν=%s: cost %.3g after %d evaluations", model.params(z0)[: model.nfilt], res.cost, res.nfev
+    )
+    return res
+
+
+class _Search:
+    """The steps of the fit's search over basins (module docstring, "Fit").
+
+    The landscape has many basins (lights trade places, a wide low lobe
+    stands in for two).  So: (1) place the lights and ν_high with ν_low held
+    at a middling value, (2) scan ν_low on a grid with those held (each step
+    is one non-negative solve), (3) refine everything from the best few grid
+    points.
+    """
+
+    def __init__(self, model: _Model, sigma: float, nu_high: float):
+        self.model = model
+        self.filters = model.filters
+        self.sigma = sigma
+        self.nu_high = nu_high
+        self.var = float(np.var(model.data))
+
+    def start(self, nu_low: float, angles: np.ndarray) -> np.ndarray:
+        """Search coordinates with ν_low, the starting ν_high and the lights at ``angles``."""
+        nus = np.array([nu_low if f == "low" else self.nu_high for f in self.filters])
+        return np.concatenate([self.model.unparams(nus), angles])
+
+    def unexplained(self, res) -> float:
+        """Fraction of the data's variance the fit ``res`` leaves unexplained."""
+        m = self.model
+        return float(np.mean((m.residual(res.x) * m.weight_scale) ** 2) / self.var) if self.var > 0 else 0.0
+
+    def settled(self, res) -> bool:
+        """Whether ``res`` is at the noise floor."""
+        m = self.model
+        size = m.data.size
+        return 2.0 * res.cost <= NOISE_FLOOR * size * (self.sigma / m.weight_scale) ** 2 + 1e-9 * size
+
+    def scan(self, res):
+        """ν_low over a grid with the rest of ``res`` held, then a full refinement from the best point."""
+        m = self.model
+        low = self.filters.index("low")
+        grid = []
+        for nu_l in np.geomspace(NU_LOW_BOUNDS[0], NU_LOW_BOUNDS[1], NU_LOW_GRID):
+            z = res.x.copy()
+            z[low] = m.unparams(np.array([nu_l if f == "low" else 0.01 for f in self.filters]))[low]
+            grid.append(z)
+        starts = sorted(grid, key=m.cost)[:STARTS_REFINED]
+        found = [r for r in (_least_squares(m, z) for z in starts) if r is not None]
+        return min(found, key=lambda r: r.cost, default=None)
+
+    def _hold(self, hold: float, angles: np.ndarray, best):
+        """Step (1) at one held ν_low, then the scans (2)-(3); the best fit so far."""
+        low = self.filters.index("low")
+        placed = _least_squares(
+            self.model, self.start(hold, angles), free=np.arange(angles.size + self.model.nfilt) != low
+        )
+        if placed is None:
+            return best
+        if best is None or placed.cost < best.cost:
+            best = placed
+        for _ in range(SCAN_ROUNDS):
+            better = self.scan(best if best.cost < placed.cost else placed)
+            if better is None or better.cost >= 0.999 * best.cost:
+                break
+            best = better
+            if self.settled(best):
+                break
+        return best
+
+    def run(self, angles: np.ndarray):
+        """Steps (1)-(3) from lights at ``angles``; the best refinement, or None."""
+        if "low" not in self.filters:
+            return _least_squares(self.model, self.start(NU_LOW_HOLDS[0], angles))
+        best = None
+        for hold in NU_LOW_HOLDS:
+            best = self._hold(hold, angles, best)
+            if best is None:
+                continue
+            if self.settled(best) or not RETRY_BAND[0] < self.unexplained(best) < RETRY_BAND[1]:
+                break  # at the noise floor, or so far from the model that another basin will not matter
+        return best
+
+    def one_more_light(self, best, normals: np.ndarray):
+        """A light whose highlight merged into another's leaves no peak to seed it: for a
+        near-model fit, one more light goes where the model falls shortest."""
+        m = self.model
+        p = m.params(best.x)
+        shortfall = -m.residual(best.x)
+        where = int(np.argmax(shortfall))
+        mu_high = mu_of_nu(float(p[self.filters.index("high")]))
+        th, ph = _warp_one(normals[where], mu_high)
+        more = _least_squares(m, np.concatenate([best.x, [th, ph]]))
+        if more is not None and "low" in self.filters:
+            more = min((r for r in (more, self.scan(more)) if r is not None), key=lambda r: r.cost)
+        return more if more is not None and more.cost < best.cost else best
+
+
+def _stride(mask: np.ndarray, disk: Disk, sharpest: float) -> int:
+    """Sample grid spacing (module docstring, "Samples")."""
+    count = int(mask.sum())
+    stride_density = max(1, int(math.sqrt(count / SAMPLES_TARGET)))
+    stride_detail = max(1, int(math.sqrt(sharpest) * disk.r / SAMPLES_PER_STD))
+    stride_cap = max(1, int(math.ceil(math.sqrt(count / SAMPLES_MAX))))
+    return max(stride_cap, min(stride_density, stride_detail))
+
+
+def _starting_lights(lum, disk: Disk, mask, seeds_high, seeds_low, nu_high_start: float) -> np.ndarray:
+    """Light angles (θ, φ pairs) at the peaks of the seeds, warped with µ of the starting ν."""
+    mu_h0 = mu_of_nu(nu_high_start)
+    starts: list[tuple[float, float]] = []
+    # Highlights place lights best; a weak, broad highlight may be gone from
+    # the high-frequency image, so the data's own peaks come next.
+    seeds = ((seeds_high, mu_h0, MAX_LIGHTS), (lum, mu_h0, MAX_LIGHTS), (seeds_low, mu_of_nu(0.6), 1))
+    weight = ndimage.gaussian_filter(mask.astype(np.float64), 1.0)
+    for seed, mu0, count in seeds:
+        if seed is None:
+            continue
+        for r, c in _peaks(seed, disk, mask, count, weight=weight):
+            th, ph = _warp_one(_pixel_normal(disk, r, c), mu0)
+            if all(math.hypot(th - a, (ph - b) * math.sin(th)) > 0.15 for a, b in starts):
+                starts.append((th, ph))
+    return np.array([a for pair in starts[: MAX_LIGHTS + 1] for a in pair])
+
+
+def _lobe_fit(model: _Model, best, stride: int, fraction: float) -> LobeFit:
+    """The :class:`LobeFit` of the search's best result."""
+    filters, nfilt = model.filters, model.nfilt
+    x = model.params(best.x)
+    k = (x.size - nfilt) // 2
+    log.debug("lobe fit: cost %.3g after %d evaluations (%s)", best.cost, best.nfev, best.message)
+    coef = model.solve(model.design(model.blocks(x)))[0]
+    nus = {f: float(x[i]) for i, f in enumerate(filters)}
+    amps: dict = {}
+    pos = 0
+    if model.ambient:
+        amps["ambient"] = float(coef[0])
+        pos = 1
+    for f in filters:
+        amps[f] = coef[pos : pos + k]
+        pos += k
+    log.debug(
+        "lobe fit: ν=%s, %d lights, %d samples (stride %d), unexplained %.2e, %d evaluations",
+        nus,
+        k,
+        model.data.size,
+        stride,
+        fraction,
+        model.evaluations,
+    )
+    return LobeFit(
+        nu=nus,
+        lights=_dirs(x[nfilt:]),
+        amplitudes=amps,
+        residual=fraction,
+        samples=int(model.data.size),
+        converged=bool(best.success),
+    )
 
 
 def fit_lobes(
@@ -277,229 +666,32 @@ def fit_lobes(
     else:
         sigma = float(noise)
     sharpest = nu_high_start if "high" in filters else NU_LOW_HOLDS[-1]
-    stride_density = max(1, int(math.sqrt(mask.sum() / SAMPLES_TARGET)))
-    stride_detail = max(1, int(math.sqrt(sharpest) * disk.r / SAMPLES_PER_STD))
-    stride_cap = max(1, int(math.ceil(math.sqrt(mask.sum() / SAMPLES_MAX))))
-    stride = max(stride_cap, min(stride_density, stride_detail))
+    stride = _stride(mask, disk, sharpest)
     normals, data = trusted_samples(lum, disk, mask, stride=stride)
     if data.size < 32 or not np.any(data > 0):
         return None
-    theta, phi = _theta_phi(normals)
-
-    mu_h0 = mu_of_nu(nu_high_start)
-    starts: list[tuple[float, float]] = []
-    # Highlights place lights best; a weak, broad highlight may be gone from
-    # the high-frequency image, so the data's own peaks come next.
-    seeds = ((seeds_high, mu_h0, MAX_LIGHTS), (lum, mu_h0, MAX_LIGHTS), (seeds_low, mu_of_nu(0.6), 1))
-    for seed, mu0, count in seeds:
-        if seed is None:
-            continue
-        for r, c in _peaks(seed, disk, mask, count):
-            th, ph = _warp_one(_pixel_normal(disk, r, c), mu0)
-            if all(math.hypot(th - a, (ph - b) * math.sin(th)) > 0.15 for a, b in starts):
-                starts.append((th, ph))
-    starts = starts[: MAX_LIGHTS + 1]
-    if not starts:
+    angles0 = _starting_lights(lum, disk, mask, seeds_high, seeds_low, nu_high_start)
+    if angles0.size == 0:
         return None
-    k = len(starts)
-    angles0 = np.array([a for pair in starts for a in pair])
+    theta, phi = _theta_phi(normals)
     weight_scale = max(sigma, 1e-3 * float(data.max()))
-
-    nfilt = len(filters)
-    ambient = [np.ones((data.size, 1))] if "low" in filters else []
-
-    def blocks(p: np.ndarray) -> list[np.ndarray]:
-        """Lobe columns (N, K) per filter for parameters p = (ν per filter, angles)."""
-        lights = _dirs(p[nfilt:])
-        return [_gaussians(_warped(theta, phi, float(p[i])), lights) for i in range(nfilt)]
-
-    def solve_design(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        coef = nonnegative_lstsq(a, data)
-        return coef, a @ coef - data
-
-    def solve(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return solve_design(np.hstack(ambient + blocks(p)))
-
-    # ν is searched on a logistic scale between its bounds, so the search is
-    # unconstrained and MINPACK's Levenberg-Marquardt (QR, no SVD per step)
-    # does it; angles need no bounds.
-    nfilt = len(filters)
-    bounds = np.array([NU_LOW_BOUNDS if f == "low" else NU_HIGH_BOUNDS for f in filters])
-    log_lo, log_span = np.log(bounds[:, 0]), np.log(bounds[:, 1] / bounds[:, 0])
-
-    def params(z: np.ndarray) -> np.ndarray:
-        nu = np.exp(log_lo + log_span / (1.0 + np.exp(-np.clip(z[:nfilt], -30, 30))))
-        return np.concatenate([nu, z[nfilt:]])
-
-    def unparams(nu: np.ndarray) -> np.ndarray:
-        frac = np.clip((np.log(nu) - log_lo) / log_span, 1e-6, 1 - 1e-6)
-        return np.log(frac / (1.0 - frac))
-
-    def residual(z: np.ndarray) -> np.ndarray:
-        return solve(params(z))[1] / weight_scale
-
-    def jacobian(z: np.ndarray) -> np.ndarray:
-        """Forward differences that recompute only the columns a parameter moves:
-        a ν moves its filter's block, an angle its light's column in each block."""
-        p = params(z)
-        base = blocks(p)
-        r0 = solve_design(np.hstack(ambient + base))[1]
-        warps = [_warped(theta, phi, float(p[i])) for i in range(nfilt)]
-        jac = np.empty((data.size, z.size))
-        for i in range(z.size):
-            step = 1e-4 * max(1.0, abs(float(z[i])))
-            z1 = z.copy()
-            z1[i] += step
-            p1 = params(z1)
-            cols = list(base)
-            if i < nfilt:
-                cols[i] = _gaussians(_warped(theta, phi, float(p1[i])), _dirs(p1[nfilt:]))
-            else:
-                light = (i - nfilt) // 2
-                moved = _dirs(p1[nfilt + 2 * light : nfilt + 2 * light + 2])
-                for f in range(nfilt):
-                    cols[f] = base[f].copy()
-                    cols[f][:, light] = _gaussians(warps[f], moved)[:, 0]
-            jac[:, i] = (solve_design(np.hstack(ambient + cols))[1] - r0) / (step * weight_scale)
-        return jac
-
-    nu_h = float(np.clip(nu_high_start, *NU_HIGH_BOUNDS))
-
-    def refine(z0: np.ndarray, free: np.ndarray | None = None):
-        """Levenberg-Marquardt from z0 over the free parameters (all by default)."""
-        if free is None:
-            fun, jac, x0 = residual, jacobian, z0
-        else:
-
-            def full(x):
-                z = z0.copy()
-                z[free] = x
-                return z
-
-            fun = lambda x: residual(full(x))  # noqa: E731
-            jac = lambda x: jacobian(full(x))[:, free]  # noqa: E731
-            x0 = z0[free]
-        try:
-            res = optimize.least_squares(
-                fun,
-                x0,
-                jac=jac,
-                method="lm",
-                x_scale="jac",
-                max_nfev=MAX_EVALUATIONS,
-                xtol=REFINE_TOL,
-                ftol=REFINE_TOL,
-            )
-        except (ValueError, np.linalg.LinAlgError) as exc:  # degenerate design
-            log.debug("lobe fit from %s failed: %s", params(z0)[:nfilt], exc)
-            return None
-        if free is not None:
-            res.x = full(res.x)
-        log.debug("from ν=%s: cost %.3g after %d evaluations", params(z0)[:nfilt], res.cost, res.nfev)
-        return res
-
-    def cost(z: np.ndarray) -> float:
-        return float(np.sum(residual(z) ** 2))
-
-    # The landscape has many basins (lights trade places, a wide low lobe
-    # stands in for two).  So: (1) place the lights and ν_high with ν_low held
-    # at a middling value, (2) scan ν_low on a grid with those held (each
-    # step is one non-negative solve), (3) refine everything from the best
-    # few grid points.
-    def start(nu_low: float, angles: np.ndarray) -> np.ndarray:
-        return np.concatenate([unparams(np.array([nu_low if f == "low" else nu_h for f in filters])), angles])
-
-    var = float(np.var(data))
-
-    def unexplained(res) -> float:
-        return float(np.mean((residual(res.x) * weight_scale) ** 2) / var) if var > 0 else 0.0
-
-    def settled(res) -> bool:
-        return 2.0 * res.cost <= NOISE_FLOOR * data.size * (sigma / weight_scale) ** 2 + 1e-9 * data.size
-
-    def scan(res):
-        """ν_low over a grid with the rest of ``res`` held, then a full refinement from the best point."""
-        low = filters.index("low")
-        grid = []
-        for nu_l in np.geomspace(NU_LOW_BOUNDS[0], NU_LOW_BOUNDS[1], NU_LOW_GRID):
-            z = res.x.copy()
-            z[low] = unparams(np.array([nu_l if f == "low" else 0.01 for f in filters]))[low]
-            grid.append(z)
-        found = [r for r in (refine(z) for z in sorted(grid, key=cost)[:STARTS_REFINED]) if r is not None]
-        return min(found, key=lambda r: r.cost, default=None)
-
-    def search(angles: np.ndarray):
-        """Steps (1)-(3) from lights at ``angles``; the best refinement, or None."""
-        if "low" not in filters:
-            return refine(start(NU_LOW_HOLDS[0], angles))
-        low = filters.index("low")
-        best = None
-        for hold in NU_LOW_HOLDS:
-            placed = refine(start(hold, angles), free=np.arange(angles.size + nfilt) != low)
-            if placed is None:
-                continue
-            if best is None or placed.cost < best.cost:
-                best = placed
-            for _ in range(SCAN_ROUNDS):
-                better = scan(best if best.cost < placed.cost else placed)
-                if better is None or better.cost >= 0.999 * best.cost:
-                    break
-                best = better
-                if settled(best):
-                    break
-            if settled(best) or not RETRY_BAND[0] < unexplained(best) < RETRY_BAND[1]:
-                break  # at the noise floor, or so far from the model that another basin will not matter
-        return best
-
-    best = search(angles0)
-    # A light whose highlight merged into another's leaves no peak to seed it:
-    # for a near-model fit, one more light goes where the model falls shortest.
+    nu_high = float(np.clip(nu_high_start, *NU_HIGH_BOUNDS))
+    model = _Model(theta, phi, data, tuple(filters), weight_scale)
+    # The search over basins runs on every other sample, the final refinement on all of them.
+    thin = slice(None, None, 2) if data.size >= 2 * SEARCH_SAMPLES_MIN else slice(None)
+    coarse = _Model(theta[thin], phi[thin], data[thin], tuple(filters), weight_scale)
+    search = _Search(coarse, sigma, nu_high)
+    best = search.run(angles0)
     if (
         best is not None
         and "high" in filters
         and angles0.size // 2 <= MAX_LIGHTS
-        and GREEDY_BAND[0] < unexplained(best) < GREEDY_BAND[1]
+        and GREEDY_BAND[0] < search.unexplained(best) < GREEDY_BAND[1]
     ):
-        p = params(best.x)
-        shortfall = -solve(p)[1]
-        where = int(np.argmax(shortfall))
-        mu_high = mu_of_nu(float(p[filters.index("high")]))
-        th, ph = _warp_one(normals[where], mu_high)
-        more = refine(np.concatenate([best.x, [th, ph]]))
-        if more is not None and "low" in filters:
-            more = min((r for r in (more, scan(more)) if r is not None), key=lambda r: r.cost)
-        if more is not None and more.cost < best.cost:
-            best = more
+        best = search.one_more_light(best, normals[thin])
     if best is None:
         return None
-    fraction = unexplained(best)
-    best.x = params(best.x)
-    k = (best.x.size - nfilt) // 2
-    log.debug("lobe fit: cost %.3g after %d evaluations (%s)", best.cost, best.nfev, best.message)
-    coef, _ = solve(best.x)
-    nus = {f: float(best.x[i]) for i, f in enumerate(filters)}
-    lights = _dirs(best.x[len(filters) :])
-    amps: dict = {}
-    pos = 0
-    if "low" in filters:
-        amps["ambient"] = float(coef[0])
-        pos = 1
-    for f in filters:
-        amps[f] = coef[pos : pos + k]
-        pos += k
-    log.debug(
-        "lobe fit: ν=%s, %d lights, %d samples (stride %d), unexplained %.2e",
-        nus,
-        k,
-        data.size,
-        stride,
-        fraction,
-    )
-    return LobeFit(
-        nu=nus,
-        lights=lights,
-        amplitudes=amps,
-        residual=fraction,
-        samples=int(data.size),
-        converged=bool(best.success),
-    )
+    if coarse is not model:
+        final = _least_squares(model, best.x)
+        best = final if final is not None else best
+    return _lobe_fit(model, best, stride, _Search(model, sigma, nu_high).unexplained(best))

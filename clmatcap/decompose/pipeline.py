@@ -23,23 +23,15 @@ import hashlib
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pyopencl as cl
 from scipy import ndimage
 
-from clmatcap import __version__
 from clmatcap.conventions import Disk, disk_mask, luminance, mu_of_nu
-from clmatcap.decompose.estimate import (
-    NU_FALLBACK,
-    SIGNALS,
-    ComponentEstimate,
-    base_color,
-    estimate_component,
-    saturation_mask,
-)
+from clmatcap.decompose.estimate import NU_FALLBACK, ComponentEstimate, base_color, estimate_component
 from clmatcap.decompose.inpaint import inpaint_blind_spot
 from clmatcap.decompose.lobes import (
     NU_HIGH_BOUNDS,
@@ -59,6 +51,7 @@ from clmatcap.decompose.quality import (
     Verdict,
     combine,
 )
+from clmatcap.decompose.rois import saturation_mask
 from clmatcap.decompose.separate import (
     AA_RATIO,
     AA_RATIO_MAPS,
@@ -68,79 +61,20 @@ from clmatcap.decompose.separate import (
     separate,
     untrusted_rim,
 )
-from clmatcap.format.sidecar import SCHEMA_ID, write_json_atomic
+from clmatcap.decompose.signatures import SIGNALS
+from clmatcap.format.sidecar import new_sidecar, write_set
 from clmatcap.io.images import MatCap, read_matcap, srgb_encode, write_exr, write_image
 from clmatcap.opencl.device import device_name
-from clmatcap.options import CHOICES, RIM_BAND_MAX
+from clmatcap.settings import Settings
 
 log = logging.getLogger(__name__)
 
-LAYOUT = "dual-paraboloid front-left back-right"
-CONVENTION = (
-    "view space +x right, +y up, +z toward the viewer; texel (i, j) of a half of size S: "
-    "s = (i+.5)/S*2-1, t = 1-(j+.5)/S*2, front direction (2s, 2t, 1-s^2-t^2)/(1+s^2+t^2), "
-    "back direction (2s, 2t, -(1-s^2-t^2))/(1+s^2+t^2); values are white-balanced "
-    "(divided by base_color); render: base_color * map(warp(n, mu))"
-)
 Box = tuple[int, int, int, int]
 
 # JPEG's block noise is carried by the warp from the rim over much of the
 # back of the maps; a Gaussian of this std (pixels) removes most of it and
 # widens a lobe by (σ/r)² rad², which the estimate takes off again.
 JPEG_SIGMA_PX = 0.7
-
-
-@dataclass(frozen=True)
-class Settings:
-    """Everything that shapes a decomposition's result (recorded in the sidecar).
-
-    ``opening``: ``robust`` (the default: the exact opening over trusted
-    erosion sources, :mod:`clmatcap.decompose.separate`), ``blocks`` (the paper's
-    opening, exact branch and bound) or ``reference`` (the paper's opening by
-    its O(M²) definition).  ``rim_band``: width in pixels of the untrusted
-    rim band (None: the untrusted rim pixels are found,
-    :func:`clmatcap.decompose.separate.untrusted_rim`).  ``signal``: the signal of user-ROI signatures for both
-    components, ``signal_low``/``signal_high`` per component (None: ``signal``).
-    ``working_space``: ``linear`` light (default) or sRGB-``encoded`` values.
-    ``denoise``: ``auto`` smooths lossy (JPEG) inputs lightly before anything
-    else (:func:`denoise_lossy`), ``off`` never.
-    """
-
-    opening: str = "robust"
-    paraboloid_size: int | None = None
-    colorspace: str = "auto"
-    separate: bool = False
-    disk: tuple[float, float, float] | None = None
-    rois_low: tuple[Box, ...] = ()
-    rois_high: tuple[Box, ...] = ()
-    signal: str = "auto"
-    signal_low: str | None = None
-    signal_high: str | None = None
-    rim_band: float | None = None
-    working_space: str = "linear"
-    denoise: str = "auto"
-
-    def __post_init__(self):
-        for name, choices in CHOICES.items():
-            value = getattr(self, name)
-            if value not in choices and not (value is None and name in ("signal_low", "signal_high")):
-                raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
-        if self.paraboloid_size is not None and not 8 <= self.paraboloid_size <= 8192:
-            raise ValueError(f"paraboloid size must be within 8..8192, got {self.paraboloid_size}")
-        if self.rim_band is not None and not 0.0 <= float(self.rim_band) <= RIM_BAND_MAX:
-            raise ValueError(f"rim band must be within 0..{RIM_BAND_MAX:g} px, got {self.rim_band}")
-
-    def signal_of(self, component: str) -> str:
-        """The signature signal of ``component`` ("low" or "high")."""
-        own = self.signal_low if component == "low" else self.signal_high
-        return own if own is not None else self.signal
-
-    def as_dict(self) -> dict:
-        data = asdict(self)
-        data["disk"] = list(self.disk) if self.disk is not None else None
-        data["rois_low"] = [list(b) for b in self.rois_low]
-        data["rois_high"] = [list(b) for b in self.rois_high]
-        return data
 
 
 @dataclass
@@ -174,41 +108,31 @@ class Decomposition:
         return self.low, self.high
 
     def sidecar(self, stem: str) -> dict:
-        """The JSON sidecar (schema ``clmatcap.decomposition/1``) for files named ``stem.*``."""
+        """The JSON sidecar (schema ``clmatcap.decomposition/1``) for files named ``stem.*``.
+
+        Each call draws a fresh set identity (:class:`clmatcap.format.sidecar.Identity`).
+        """
         source = dict(self.matcap.source)
         source.setdefault("colorspace", self.matcap.colorspace)
         source["layers"] = self.low.origin == "layer"
         disk = self.matcap.disk
         method = (source.get("disk") or {}).get("method", "inscribed")
         origin = {"background": "detected", "outline": "detected"}.get(method, method)
-        return {
-            "schema": SCHEMA_ID,
-            "source": source,
-            "disk": {
-                "cx": disk.cx,
-                "cy": disk.cy,
-                "r": disk.r,
-                "origin": origin,
-                "untrusted_rim_pixels": int(np.count_nonzero(self.untrusted))
-                if self.untrusted is not None
-                else 0,
+        rim = int(np.count_nonzero(self.untrusted)) if self.untrusted is not None else 0
+        return new_sidecar(
+            source=source,
+            disk={"cx": disk.cx, "cy": disk.cy, "r": disk.r, "origin": origin, "untrusted_rim_pixels": rim},
+            size=self.size,
+            components={c.name: self._component_json(c, stem) for c in self.components},
+            device=self.device,
+            settings=self.settings.as_dict(),
+            timings_s=self.timings_s,
+            warnings=self.matcap.warnings,
+            extra={
+                "working_space": self.settings.working_space,
+                "quality": combine({c.name: c.quality for c in self.components}),
             },
-            "paraboloid": {
-                "size": self.size,
-                "width": 2 * self.size,
-                "height": self.size,
-                "layout": LAYOUT,
-                "convention": CONVENTION,
-            },
-            "components": {c.name: self._component_json(c, stem) for c in self.components},
-            "tool": {"name": "clmatcap", "version": __version__},
-            "device": self.device,
-            "settings": self.settings.as_dict(),
-            "timings_s": {k: round(float(v), 6) for k, v in self.timings_s.items()},
-            "warnings": list(self.matcap.warnings),
-            "working_space": self.settings.working_space,
-            "quality": combine({c.name: c.quality for c in self.components}),
-        }
+        )
 
     @staticmethod
     def _component_json(c: Component, stem: str) -> dict:
@@ -353,6 +277,28 @@ def _fit_component_lobes(
     return fits
 
 
+def _model_estimate(name: str, fit: LobeFit, color, verdict: Verdict) -> ComponentEstimate:
+    """A component's estimate from the forward-model fit, with the verdicts its fit calls for."""
+    nu = fit.nu[name]
+    if fit.residual > FIT_UNEXPLAINED_MAX:
+        verdict.add(
+            "suspect",
+            "poor_fit",
+            f"the two-lobe model leaves {100 * fit.residual:.0f}% of the image unexplained: ν is approximate",
+        )
+    bounds = NU_LOW_BOUNDS if name == "low" else NU_HIGH_BOUNDS
+    if not bounds[0] * 1.01 < nu < bounds[1] * 0.99:
+        verdict.add("suspect", "nu_at_bound", f"ν = {nu:.3g} sits at the edge of its range")
+    return ComponentEstimate(color, nu, mu_of_nu(nu), 0.0, "model", [], True, [])
+
+
+def _weak_signatures(est: ComponentEstimate, verdict: Verdict, *, skip: tuple[str, ...] = ()) -> None:
+    """The signature warnings that make a ν suspect, as verdicts."""
+    for warning in est.warnings:
+        if warning in WEAK_SIGNATURES and warning not in skip:
+            verdict.add("suspect", warning, WEAK_SIGNATURES[warning])
+
+
 def estimate_filters(
     ctx: cl.Context,
     rgb: np.ndarray,
@@ -408,9 +354,7 @@ def estimate_filters(
                 signal=settings.signal_of(name),
                 saturated=trust.saturated,
             )
-            for warning in est.warnings:
-                if warning in WEAK_SIGNATURES:
-                    verdict.add("suspect", warning, WEAK_SIGNATURES[warning])
+            _weak_signatures(est, verdict)
             if "no_valid_signature" in est.warnings:
                 est = None
         if est is None and color != (0.0, 0.0, 0.0):
@@ -418,20 +362,8 @@ def estimate_filters(
                 nu_high_start = float(np.clip(automatic_signatures().nu, 1e-3, 0.2))
                 fits = _fit_component_lobes(lum, disk, trust, images, origin, nu_high_start)
             if name in fits:
-                fit = fits[name]
-                nu = fit.nu[name]
-                est = ComponentEstimate(color, nu, mu_of_nu(nu), 0.0, "model", [], True, [])
-                fitted[name] = fit
-                if fit.residual > FIT_UNEXPLAINED_MAX:
-                    verdict.add(
-                        "suspect",
-                        "poor_fit",
-                        f"the two-lobe model leaves {100 * fit.residual:.0f}% of the image unexplained: "
-                        "ν is approximate",
-                    )
-                bounds = NU_LOW_BOUNDS if name == "low" else NU_HIGH_BOUNDS
-                if not bounds[0] * 1.01 < nu < bounds[1] * 0.99:
-                    verdict.add("suspect", "nu_at_bound", f"ν = {nu:.3g} sits at the edge of its range")
+                fitted[name] = fits[name]
+                est = _model_estimate(name, fits[name], color, verdict)
             else:
                 # No fit: the paper's signatures with automatic boxes, as they are.
                 est = (
@@ -444,9 +376,7 @@ def estimate_filters(
                 verdict.add(
                     "suspect", "no_fit", "the forward-model fit failed: ν from automatic variance signatures"
                 )
-                for warning in est.warnings:
-                    if warning in WEAK_SIGNATURES and warning != "no_valid_signature":
-                        verdict.add("suspect", warning, WEAK_SIGNATURES[warning])
+                _weak_signatures(est, verdict, skip=("no_valid_signature",))
         if est is None:  # black component
             est = ComponentEstimate(
                 (0.0, 0.0, 0.0),
@@ -575,7 +505,7 @@ def analyse(
     ctx: cl.Context,
     matcap: MatCap | str | Path,
     *,
-    settings: Settings = Settings(),
+    settings: Settings = Settings(),  # noqa: B008 - frozen, immutable
     timings: dict | None = None,
 ) -> Analysis:
     """Read, separate and estimate one MatCap: the one path ``convert`` and ``estimate`` share.
@@ -605,7 +535,10 @@ def analyse(
 
 
 def decompose(
-    ctx: cl.Context, matcap: MatCap | str | Path, *, settings: Settings = Settings()
+    ctx: cl.Context,
+    matcap: MatCap | str | Path,
+    *,
+    settings: Settings = Settings(),  # noqa: B008 - frozen, immutable
 ) -> Decomposition:
     """Decompose one MatCap into two white-balanced dual paraboloid maps.
 
@@ -748,34 +681,17 @@ def split_components(
 def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_layers: bool = False) -> dict:
     """Write ``stem.low.exr``, ``stem.high.exr`` and, last, ``stem.json`` into ``outdir``.
 
-    Each file is written under a temporary name and renamed, and the sidecar
-    comes last, so a sidecar present means its pair is complete.  Returns the
-    sidecar (with ``timings_s`` including ``write`` and the final ``total``).
+    Each file is written under a temporary name and renamed, the sidecar
+    last, and all three carry the set's identity
+    (:func:`clmatcap.format.sidecar.write_set`): maps from another write
+    beside a sidecar are recognised.  Returns the sidecar (with
+    ``timings_s`` including ``write`` and the final ``total``).
     """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    sha = dec.matcap.source.get("sha256", "")
-
-    def write_component(c: Component) -> None:
-        est = c.estimate
-        attributes = {
-            "clmatcap:schema": SCHEMA_ID,
-            "clmatcap:layout": LAYOUT,
-            "clmatcap:size": dec.size,
-            "clmatcap:component": c.name,
-            "clmatcap:origin": c.origin,
-            "clmatcap:base_color": [float(x) for x in est.base_color],
-            "clmatcap:nu": float(est.nu),
-            "clmatcap:mu": float(est.mu),
-            "clmatcap:epsilon": float(est.epsilon),
-            "clmatcap:signal": est.signal,
-            "clmatcap:source_sha256": sha,
-            "clmatcap:version": __version__,
-            "clmatcap:working_space": dec.settings.working_space,
-        }
-        write_exr(outdir / f"{stem}.{c.name}.exr", c.pmap, attributes=attributes)
-        if keep_layers:
+    if keep_layers:
+        for c in dec.components:
             write_exr(
                 outdir / f"{stem}.{c.name}.matcap.exr",
                 c.image,
@@ -787,13 +703,14 @@ def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_lay
                 attributes={"clmatcap:component": c.name, "clmatcap:space": "matcap white-balanced"},
             )
 
-    # The two EXRs compress side by side (OpenImageIO releases the GIL).
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clmatcap-write") as pool:
-        list(pool.map(write_component, dec.components))
-    dec.timings_s["write"] = time.perf_counter() - t
-    dec.timings_s["total"] = dec.timings_s.get("total", 0.0) + dec.timings_s["write"]
-    sidecar = dec.sidecar(stem)
-    write_json_atomic(outdir / f"{stem}.json", sidecar)
+    def timed(sidecar: dict) -> None:
+        # The sidecar's timings include the maps' write.
+        dec.timings_s["write"] = time.perf_counter() - t
+        dec.timings_s["total"] = dec.timings_s.get("total", 0.0) + dec.timings_s["write"]
+        sidecar["timings_s"] = {k: round(float(v), 6) for k, v in dec.timings_s.items()}
+
+    maps = {c.name: c.pmap for c in dec.components}
+    sidecar = write_set(outdir, stem, dec.sidecar(stem), maps, write_exr, before_sidecar=timed)
     log.info(
         "%s: wrote %s.{low,high}.exr and %s.json in %s (%.2f s)",
         dec.matcap.path,

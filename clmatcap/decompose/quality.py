@@ -33,7 +33,8 @@ WEAK_SIGNATURES = {
 FIT_UNEXPLAINED_MAX = 0.05
 #: A low component whose α0 is below this fraction of the input's median (trusted pixels) is nearly empty.
 WEAK_LOW = 0.1
-#: The input's base is black when this fraction of the trusted disk is below BLACK_LEVEL of its 99th percentile.
+#: The input's base is black when this fraction of the trusted disk is below BLACK_LEVEL of its
+#: 99th percentile.
 BLACK_FRACTION = 0.05
 BLACK_LEVEL = 0.01
 
