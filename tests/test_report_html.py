@@ -203,7 +203,7 @@ def test_convert_writes_the_html_report(tmp_path):
     assert "broken.png" in text and "Failures (1)" in text and text.count("<tr data-name=") == 0
 
 
-# ----------------------------------------------------------------------------- untrusted files (issue 11)
+# ----------------------------------------------------------------------------- untrusted files
 
 SCRIPT = '"><script>alert(1)</script>'
 ATTRIBUTE = '" onload="alert(1)'

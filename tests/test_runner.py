@@ -666,7 +666,7 @@ def test_usage_errors_exit_2(tmp_path, monkeypatch, args, words):
     assert words in result.stderr
 
 
-# ----------------------------------------------------------------------------- atomic JSON writer (issue 11)
+# ----------------------------------------------------------------------------- atomic JSON writer
 
 
 def test_json_writer_never_writes_through_a_planted_symlink(tmp_path, monkeypatch):

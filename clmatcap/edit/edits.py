@@ -11,7 +11,7 @@ Each edit is an object with ``"op"``; ``"component"`` is ``"low"``,
                 α0 edited in HSV (§5.2); saturation is clipped to [0, 1].
 ``intensity``   ``scale``: multiplies the component's energy.
 ``roughness``   ``variance`` Δ (rad²): ν' = ν + Δ, µ' = µ(ν').  Δ > 0 blurs the
-                map on the sphere (engineer B's ``blur_paraboloid``) by the
+                map on the sphere (``clmatcap.edit.blur.blur_paraboloid``) by the
                 variance that takes the map's own lobe from (1 + µ)²ν to
                 (1 + µ')²ν' (the warp scales angles by 1 + µ, see
                 :mod:`clmatcap.validation.synth`); Δ < 0 only raises µ (ν' floored at 0):
