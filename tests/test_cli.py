@@ -409,3 +409,83 @@ def test_the_cli_works_without_the_web_commands():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "convert" in proc.stdout and "export-web" not in proc.stdout
+
+
+# ------------------------------------------------------------ the HTML report's paths, signals
+
+
+def test_report_and_convert_report_html_are_shareable_unless_asked_for_absolute_paths(tmp_path):
+    (tmp_path / "src").mkdir()
+    src = _demo_exr(tmp_path / "src" / "demo.exr")
+    out = tmp_path / "out"
+    shared, full = tmp_path / "shared.html", tmp_path / "full.html"
+    code, _, err = run("-q", "convert", str(src), "-o", str(out), "-j", "1", "--report-html", str(shared))
+    assert code == 0, err
+    code, _, err = run(
+        "-q", "convert", str(src), "-o", str(out), "-j", "1", "--report-html", str(full), "--absolute-paths"
+    )
+    assert code == 0, err
+    assert str(src) not in shared.read_text() and "demo.exr" in shared.read_text()
+    assert str(src) in full.read_text()
+    for flag, expect_full in (((), False), (("--absolute-paths",), True)):
+        page = tmp_path / f"report{len(flag)}.html"
+        code, _, err = run("report", str(out), "-o", str(page), "--thumb", "32", *flag)
+        assert code == 0, err
+        assert (str(src) in page.read_text()) is expect_full and "demo.exr" in page.read_text()
+    _, text, _ = run("report", "--help")
+    assert "--absolute-paths" in text and "shareable" in text
+    _, text, _ = run("convert", "--help")
+    assert "--absolute-paths" in text
+
+
+def test_signal_exit_codes():
+    from clmatcap.cli.errors import signal_exit_code
+
+    assert signal_exit_code("SIGTERM") == 143 and signal_exit_code("SIGINT") == 130
+    assert signal_exit_code(None) == 130
+
+
+@pytest.mark.parametrize(("signal_name", "status"), [("SIGTERM", 143), ("SIGINT", 130)])
+def test_convert_stopped_by_a_signal_exits_128_plus_its_number(tmp_path, monkeypatch, signal_name, status):
+    # The batch runner's report of a stopped run, without racing a real signal against the run.
+    import clmatcap.batch.runner as runner
+    from clmatcap.batch.report import Outcome, build_report
+
+    def stopped(jobs, executor_factory, **kwargs):
+        outcomes = [Outcome(job, "not_started", "interrupted") for job in jobs]
+        return build_report(
+            outcomes, seconds=0.01, interrupted=True, output=kwargs.get("output"), signal=signal_name
+        )
+
+    monkeypatch.setattr(runner, "run_batch", stopped)
+    src = _demo_exr(tmp_path / "demo.exr")
+    report = tmp_path / "run.json"
+    code, _, err = run("-q", "convert", str(src), "-o", str(tmp_path / "out"), "--report", str(report))
+    assert code == status, err
+    assert json.loads(report.read_text())["totals"]["signal"] == signal_name
+
+
+def test_render_uses_the_sidecars_frame_and_falls_back_to_the_inscribed_disk(tmp_path):
+    from clmatcap.io.images import read_exr
+
+    src = _demo_exr(tmp_path / "demo.exr")
+    code, _, err = run("-q", "convert", str(src), "-o", str(tmp_path / "out"), "--size", "32", "-j", "1")
+    assert code == 0, err
+    sidecar = tmp_path / "out" / "demo.json"
+    data = json.loads(sidecar.read_text())
+    data["source"].update(width=50, height=40)
+    data["disk"] = {"cx": 25.0, "cy": 20.0, "r": 18.0}
+    sidecar.write_text(json.dumps(data))
+    code, _, err = run("render", str(sidecar), "-o", str(tmp_path / "framed.exr"))
+    assert code == 0, err
+    image, _ = read_exr(tmp_path / "framed.exr")
+    assert image.shape == (40, 50, 4)
+    alpha = image[..., 3] > 0.5
+    rows, cols = np.nonzero(alpha)
+    assert cols.min() >= 25 - 18 - 1 and cols.max() <= 25 + 18 and rows.min() >= 20 - 18 - 1
+    data["disk"]["r"] = -1.0  # unusable: the inscribed disk of the maps' size
+    sidecar.write_text(json.dumps(data))
+    code, _, err = run("render", str(sidecar), "-o", str(tmp_path / "inscribed.exr"))
+    assert code == 0, err
+    image, _ = read_exr(tmp_path / "inscribed.exr")
+    assert image.shape == (64, 64, 4)

@@ -112,6 +112,19 @@ def test_rotation_turns_the_visible_faces():
     assert (mask == mask2).all() and np.abs(again - normals).max() < 1e-6
 
 
+def test_axis_rotation_is_the_conventions_rotation_with_its_own_inputs():
+    from clmatcap.conventions import rotation_matrix
+
+    for axis, degrees in (("x", 30.0), ("y", -75.0), ("z", 200.0), ([1.0, 2.0, -0.5], 37.0)):
+        assert np.array_equal(axis_rotation(axis, degrees), rotation_matrix(axis, degrees))
+    for bad in ("X", "w"):
+        with pytest.raises(ValueError, match="axis must be 'x', 'y', 'z' or a 3-vector"):
+            axis_rotation(bad, 10.0)
+    for bad in ([0.0, 0.0, 0.0], [[1.0], [0.0], [0.0]], [1.0, float("nan"), 0.0], [1.0, 0.0]):
+        with pytest.raises(ValueError, match="axis must be a non-zero finite 3-vector"):
+            axis_rotation(bad, 10.0)
+
+
 def test_rotation_of_a_sphere_rotates_nothing_visible():
     v, f = uv_sphere(rings=32, segments=64)
     a, ma = rasterize_normals(v, f, size=64, margin=0.0)

@@ -25,7 +25,14 @@ from clmatcap.edit.appearance import Appearance
 from clmatcap.edit.edits import apply_edits
 from clmatcap.edit.render import render_sphere
 from clmatcap.export.viewer import dump_dom, find_chromium
-from clmatcap.export.web import SHADER_FILES, WEB_SCHEMA, check_levels, export_web, shader_source
+from clmatcap.export.web import (
+    SHADER_FILES,
+    WEB_SCHEMA,
+    appearance_frame,
+    check_levels,
+    export_web,
+    shader_source,
+)
 from clmatcap.io.images import read_exr, srgb_encode
 from clmatcap.validation.synth import demo_matcap
 
@@ -78,6 +85,32 @@ def test_export_writes_maps_levels_and_parameters(ctx, sidecar, exported):
     for file in SHADER_FILES:
         assert (out / file).read_text() == shader_source(file)
     assert (out / "three" / "LICENSE").read_text().startswith("The MIT License")
+
+
+def test_frame_is_the_sidecars_and_a_second_export_replaces_the_first(ctx, sidecar, exported):
+    out, _ = exported
+    data = json.loads(sidecar.read_text())
+    disk, source = data["disk"], data["source"]
+    frame = json.loads((out / "demo.web.json").read_text())["frame"]
+    assert frame == {
+        "cx": pytest.approx(disk["cx"]),
+        "cy": pytest.approx(disk["cy"]),
+        "r": pytest.approx(disk["r"]),
+        "width": source["width"],
+        "height": source["height"],
+    }
+    (out / "three" / "stale.js").write_text("// from an older export")
+    export_web(ctx, sidecar, out, levels=LEVELS, demo=True)
+    assert not (out / "three" / "stale.js").exists() and (out / "three" / "LICENSE").exists()
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no temporaries
+
+
+def test_frame_is_inscribed_when_the_sidecar_has_none(sidecar):
+    app = Appearance.load(sidecar)
+    app.sidecar = {k: v for k, v in app.sidecar.items() if k != "disk"}
+    side = 2 * app.low.size
+    half = side / 2.0
+    assert appearance_frame(app) == {"cx": half, "cy": half, "r": half, "width": side, "height": side}
 
 
 def test_every_uniform_is_documented_and_set_by_the_three_module():

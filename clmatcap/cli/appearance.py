@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from clmatcap.cli.params import edit_list, naming_edits
+from clmatcap.cli.params import absolute_paths_option, edit_list, naming_edits
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +78,7 @@ def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file
     from clmatcap.edit.appearance import Appearance
     from clmatcap.edit.edits import apply_edits
     from clmatcap.edit.render import render_normals, render_sphere
+    from clmatcap.format.sidecar import frame_of
     from clmatcap.io.images import write_image
 
     if normals is not None and mesh is not None:
@@ -116,17 +117,8 @@ def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file
     elif size is not None:
         image = render_sphere(cl_ctx, edited, size)
     else:
-        source, disk = appearance.sidecar.get("source", {}), appearance.sidecar.get("disk", {})
-        try:
-            frame = Disk(
-                float(disk["cx"]),
-                float(disk["cy"]),
-                float(disk["r"]),
-                int(source["width"]),
-                int(source["height"]),
-            )
-        except (KeyError, TypeError, ValueError):
-            frame = Disk.inscribed(2 * appearance.low.size, 2 * appearance.low.size)
+        found = frame_of(appearance.sidecar)
+        frame = Disk(*found) if found else Disk.inscribed(2 * appearance.low.size, 2 * appearance.low.size)
         image = render_sphere(cl_ctx, edited, disk=frame)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_image(output, image)
@@ -301,8 +293,9 @@ def envmap(click_ctx, sidecar, output, component, width, rotations, edit_file):
     help="The lighting rotation of the re-rendered column.",
 )
 @click.option("--embed", is_flag=True, help="Embed the thumbnails as data URIs: one file, larger.")
+@absolute_paths_option
 @click.pass_context
-def report(click_ctx, outdir, output, run_reports, thumb, rotate, embed):
+def report(click_ctx, outdir, output, run_reports, thumb, rotate, embed, absolute_paths):
     """Write an HTML page with one row per converted MatCap found under OUTDIR, sortable by ν."""
     from clmatcap.edit.edits import parse_rotate
     from clmatcap.export.report import write_html_report
@@ -312,6 +305,13 @@ def report(click_ctx, outdir, output, run_reports, thumb, rotate, embed):
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--rotate") from None
     path = write_html_report(
-        _context(click_ctx), outdir, output, run_reports=run_reports, thumb=thumb, rotate=rotate, embed=embed
+        _context(click_ctx),
+        outdir,
+        output,
+        run_reports=run_reports,
+        thumb=thumb,
+        rotate=rotate,
+        embed=embed,
+        absolute_paths=absolute_paths,
     )
     click.echo(str(path))

@@ -17,8 +17,15 @@ from pathlib import Path
 
 import click
 
-from clmatcap.cli.errors import printable
-from clmatcap.cli.params import OPTION_NAMES, check_boxes, decomposition_options, given, make_settings
+from clmatcap.cli.errors import printable, signal_exit_code
+from clmatcap.cli.params import (
+    OPTION_NAMES,
+    absolute_paths_option,
+    check_boxes,
+    decomposition_options,
+    given,
+    make_settings,
+)
 from clmatcap.errors import ClmatcapError
 from clmatcap.io.images import pixel_budget
 
@@ -220,8 +227,13 @@ def execute(click_ctx, plan: RunPlan, *, force: bool, scheduler, quiet: bool) ->
     )
 
 
-def write_reports(click_ctx, report: dict, plan: RunPlan, *, report_path, report_html, as_json, quiet):
-    """The JSON report file, the JSON or summary on stdout, and the HTML report, as asked."""
+def write_reports(
+    click_ctx, report: dict, plan: RunPlan, *, report_path, report_html, as_json, quiet, absolute_paths=False
+):
+    """The JSON report file, the JSON or summary on stdout, and the HTML report, as asked.
+
+    The HTML report cuts absolute paths to file names unless ``absolute_paths``.
+    """
     from clmatcap.batch.runner import summary_table
 
     if report_path is not None:
@@ -247,6 +259,7 @@ def write_reports(click_ctx, report: dict, plan: RunPlan, *, report_path, report
             plan.outdir,
             report_html,
             run_reports=[report_path] if report_path is not None else [report],
+            absolute_paths=absolute_paths,
         )
 
 
@@ -326,6 +339,7 @@ def _printable(report: dict) -> dict:
     default=None,
     help="After the run, write the HTML library report of OUTDIR here (as `clmatcap report`).",
 )
+@absolute_paths_option
 @click.pass_context
 def convert(click_ctx, inputs, outdir, manifest, keep_layers, jobs, force, scheduler, **options):
     """Decompose MatCap files into EXR pairs and JSON sidecars.
@@ -335,14 +349,14 @@ def convert(click_ctx, inputs, outdir, manifest, keep_layers, jobs, force, sched
     source hash, tool version and settings) are skipped, so an interrupted
     run is finished by running it again.  Exit status: 0 when every file was
     converted or skipped, 1 when some failed, 2 on a usage error, 130 when
-    interrupted.
+    interrupted (Ctrl-C), 143 when stopped by SIGTERM.
 
     With no INPUTS, converts clmatcap's built-in generated MatCap.
     """
     quiet = options.pop("quiet") or click_ctx.obj.get("quiet", False)
     if quiet:
         logging.getLogger("clmatcap").setLevel(logging.WARNING)
-    outputs = {k: options.pop(k) for k in ("report_path", "report_html", "as_json")}
+    outputs = {k: options.pop(k) for k in ("report_path", "report_html", "as_json", "absolute_paths")}
     values = {k: options[k] for k in SETTING_OPTIONS}
     values["rois_low"] = check_boxes(values["rois_low"], "--roi-low")
     values["rois_high"] = check_boxes(values["rois_high"], "--roi-high")
@@ -357,6 +371,6 @@ def convert(click_ctx, inputs, outdir, manifest, keep_layers, jobs, force, sched
     write_reports(click_ctx, report, plan, quiet=quiet, **outputs)
     totals = report["totals"]
     if totals["interrupted"]:
-        click_ctx.exit(130)
+        click_ctx.exit(signal_exit_code(totals.get("signal")))
     if totals["failed"]:
         click_ctx.exit(1)

@@ -2,7 +2,9 @@
 
 Exit 0: all done; 1: some input (or the system: disk full, permission
 denied, no device) failed; 2: the command was wrong (an option, a setting,
-an edit field, a manifest); 130: interrupted.  Every error is one line on
+an edit field, a manifest); 130: interrupted (SIGINT, Ctrl-C); 143: a
+batch stopped by SIGTERM (128 + the signal's number, as shells report a
+process the signal killed).  Every error is one line on
 stderr, ``clmatcap: error: PATH: reason``; ``--debug`` adds the traceback.
 """
 
@@ -24,6 +26,15 @@ EXIT_CODES: tuple[tuple[type[BaseException], int], ...] = (
     (click.ClickException, 1),
     (Exception, 1),
 )
+
+
+#: The exit status of a batch a signal stopped (``totals.signal`` of its run report): 128 + its number.
+SIGNAL_EXIT_CODES: dict[str, int] = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def signal_exit_code(name: str | None) -> int:
+    """The exit status of a run the signal ``name`` stopped (:data:`SIGNAL_EXIT_CODES`; others 130)."""
+    return SIGNAL_EXIT_CODES.get(name or "SIGINT", 130)
 
 
 def exit_code(exc: BaseException) -> int:

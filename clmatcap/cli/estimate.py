@@ -206,30 +206,3 @@ def _plot(est, plot, image, component) -> None:
 
     plot_signatures(est, plot, title=f"{image.name} ({component})")
     log.info("signatures drawn in %s", plot)
-
-
-def _estimate_full(cl_ctx, image, settings, rois):
-    """The paper's signatures on the unseparated image, with the input and clamp mask that convert uses."""
-    from clmatcap.decompose.estimate import estimate_component
-    from clmatcap.decompose.pipeline import prepared_input, trust_map, untrusted_pixels
-
-    matcap, rgb, _, _ = prepared_input(image, settings)
-    trust = trust_map(rgb, matcap.disk, untrusted_pixels(rgb, matcap.disk, settings))
-    est = estimate_component(
-        cl_ctx, rgb, matcap.disk, rois=rois, signal=settings.signal, saturated=trust.saturated
-    )
-    return est, matcap.disk
-
-
-def _plot(est, plot, image, component) -> None:
-    if plot is None:
-        return
-    if est.signatures is None:
-        raise ClmatcapError(
-            f"{image}: no signatures to draw: the {component} component's ν comes from the "
-            "forward-model fit; give --roi to measure signatures"
-        )
-    from clmatcap.export.plot import plot_signatures
-
-    plot_signatures(est, plot, title=f"{image.name} ({component})")
-    log.info("signatures drawn in %s", plot)

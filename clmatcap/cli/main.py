@@ -94,7 +94,7 @@ def main(ctx, device, verbose, quiet, debug):
 
     Exit status: 0 all done, 1 some input failed (or the system: disk full,
     permission denied, no device), 2 a usage error (a bad option, setting,
-    manifest or edit field), 130 interrupted.
+    manifest or edit field), 130 interrupted, 143 a batch stopped by SIGTERM.
     """
     ctx.command.debug = debug
     setup_logging(verbose + int(debug), quiet)

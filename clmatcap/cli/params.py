@@ -104,6 +104,16 @@ def max_pixels_option(command):
     )(command)
 
 
+def absolute_paths_option(command):
+    """The ``--absolute-paths`` flag of the HTML report (``report``, ``convert --report-html``)."""
+    return click.option(
+        "--absolute-paths",
+        is_flag=True,
+        help="Show sources and failures in the HTML report with their full local paths.  By default "
+        "the report is shareable: absolute paths are cut to their file names.",
+    )(command)
+
+
 #: Settings field -> the option that sets it, where the names differ.
 OPTION_NAMES = {"colorspace": "--input-colorspace", "paraboloid_size": "--size"}
 

@@ -37,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from clmatcap.edit.appearance import LAYER_NAMES, Appearance
-from clmatcap.export.web import DEFAULT_LEVELS, frame_of, shader_source, web_layers, write_text_atomic
+from clmatcap.export.web import DEFAULT_LEVELS, appearance_frame, shader_source, web_layers
+from clmatcap.format.files import write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +116,7 @@ def decomposition_data(ctx, sidecar: Path, levels, *, sizes=None) -> dict:
         "name": stem,
         "sidecar": str(sidecar.resolve()),
         "working_space": appearance.sidecar.get("working_space", "linear"),
-        "frame": frame_of(appearance),
+        "frame": appearance_frame(appearance),
         "components": components,
         "original": _original_png(appearance),
     }

@@ -38,6 +38,8 @@ import numpy as np
 from clmatcap.edit.appearance import LAYER_NAMES, Appearance, resample_map
 from clmatcap.edit.edits import apply_edits
 from clmatcap.errors import InputError
+from clmatcap.format.files import temporary_name, write_json_atomic, write_text_atomic
+from clmatcap.format.sidecar import frame_of
 
 log = logging.getLogger(__name__)
 
@@ -157,20 +159,13 @@ def web_layers(ctx, appearance: Appearance, levels=DEFAULT_LEVELS, *, sizes=None
     return out
 
 
-def frame_of(appearance: Appearance) -> dict:
+def appearance_frame(appearance: Appearance) -> dict:
     """The input MatCap's disk and frame ``{"cx", "cy", "r", "width", "height"}`` (inscribed if unknown)."""
-    source, disk = appearance.sidecar.get("source") or {}, appearance.sidecar.get("disk") or {}
-    try:
-        return {
-            "cx": float(disk["cx"]),
-            "cy": float(disk["cy"]),
-            "r": float(disk["r"]),
-            "width": int(source["width"]),
-            "height": int(source["height"]),
-        }
-    except (KeyError, TypeError, ValueError):
+    frame = frame_of(appearance.sidecar)
+    if frame is None:
         side = 2 * appearance.low.size
-        return {"cx": side / 2.0, "cy": side / 2.0, "r": side / 2.0, "width": side, "height": side}
+        frame = (side / 2.0, side / 2.0, side / 2.0, side, side)
+    return dict(zip(("cx", "cy", "r", "width", "height"), frame, strict=True))
 
 
 def web_parameters(appearance: Appearance, layers: dict[str, WebLayer], name: str) -> dict:
@@ -179,7 +174,7 @@ def web_parameters(appearance: Appearance, layers: dict[str, WebLayer], name: st
         "schema": WEB_SCHEMA,
         "name": name,
         "working_space": appearance.sidecar.get("working_space", "linear"),
-        "frame": frame_of(appearance),
+        "frame": appearance_frame(appearance),
         "components": {n: layers[n].params() for n in LAYER_NAMES},
     }
 
@@ -191,16 +186,6 @@ def shader_source(name: str = "clmatcap.glsl") -> str:
     return importlib.resources.files("clmatcap.shaders").joinpath(name).read_text(encoding="utf-8")
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write a text file through a temporary name in the same folder, then rename."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _write_demo(outdir: Path, params_name: str) -> list[Path]:
     """The three.js demo page and the vendored three.js files it imports."""
     shaders = importlib.resources.files("clmatcap.shaders")
@@ -210,11 +195,15 @@ def _write_demo(outdir: Path, params_name: str) -> list[Path]:
     )
     with importlib.resources.as_file(shaders.joinpath("vendor", "three")) as vendored:
         target = outdir / "three"
-        tmp = outdir / f".three.{os.getpid()}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(vendored, tmp, ignore=shutil.ignore_patterns("__pycache__"))
-        shutil.rmtree(target, ignore_errors=True)
-        os.replace(tmp, target)
+        tmp = temporary_name(target)
+        try:
+            shutil.copytree(vendored, tmp, ignore=shutil.ignore_patterns("__pycache__"))
+            # A folder cannot be renamed onto a non-empty one: the old copy goes first.
+            shutil.rmtree(target, ignore_errors=True)
+            os.replace(tmp, target)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
     return [page, target]
 
 
@@ -247,7 +236,6 @@ def export_web(
         The sidecar or its maps cannot be read, or ``outdir`` is not a folder.
     """
     from clmatcap import __version__
-    from clmatcap.format.sidecar import write_json_atomic
     from clmatcap.io.images import write_exr
 
     sidecar = Path(sidecar)
@@ -289,7 +277,7 @@ __all__ = [
     "check_levels",
     "web_layers",
     "web_parameters",
-    "frame_of",
+    "appearance_frame",
     "shader_source",
     "export_web",
 ]

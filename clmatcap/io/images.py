@@ -44,13 +44,10 @@ other module imports its image functions from here.
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import logging
 import math
 import os
 import re
-import secrets
 import struct
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -61,6 +58,7 @@ import OpenImageIO as oiio
 
 from clmatcap.conventions import Disk
 from clmatcap.errors import BudgetError, InputError
+from clmatcap.format.files import hash_file, write_atomic
 from clmatcap.io.disk import DiskDetection, detect_disk
 
 log = logging.getLogger(__name__)
@@ -382,17 +380,6 @@ def _select_channels(names: Sequence[str], alpha_channel: int, warnings: list[st
 # ----------------------------------------------------------------------------- reading
 
 
-def _sha256(path: Path) -> tuple[str, bytes]:
-    h = hashlib.sha256()
-    head = b""
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            if not head:
-                head = chunk[:65536]
-            h.update(chunk)
-    return h.hexdigest(), head
-
-
 # Integer sample types read as stored (exact decoding through a lookup table); others as float.
 _INT_TYPES = {"uint8": (np.uint8, 255.0), "uint16": (np.uint16, 65535.0)}
 
@@ -552,7 +539,7 @@ def _file_digest(path: Path) -> tuple[int, str, bytes]:
         size = path.stat().st_size
         if size == 0:
             raise InputError(f"{path}: empty file (0 bytes)")
-        sha256, head = _sha256(path)
+        sha256, head = hash_file(path, head=65536)
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     return size, sha256, head
@@ -766,41 +753,21 @@ def read_matcap(
 # ----------------------------------------------------------------------------- writing
 
 
-def _temporary_name(path: Path) -> Path:
-    """A new, empty file beside ``path``, created exclusively and without following a symlink.
+def _write_named(path: Path, write: Callable[[Path], None]) -> None:
+    """:func:`write_atomic` with the real suffix last (OpenImageIO picks the writer from it).
 
-    Same folder (os.replace must not cross file systems), hidden, and the real
-    suffix last so that OpenImageIO picks the writer from it.  A name already
-    taken (a planted file or symlink included) is never written through: a
-    fresh random name is tried instead.
+    A temporary that cannot be created (a missing folder, no permission, a
+    full disk) fails as ``PATH: cannot write: reason``, errno kept, its text
+    without the ``[Errno N]`` prefix that ``OSError(errno, text)`` adds.
     """
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
-    for _ in range(64):
-        tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
-        try:
-            os.close(os.open(tmp, flags, 0o666))
-            return tmp
-        except FileExistsError:
-            continue
-        except OSError as exc:  # a missing folder, no permission, a full disk: named for the target
-            named = OSError(f"{path}: cannot write: {exc.strerror}")
-            named.errno = exc.errno
-            raise named from None
-    raise FileExistsError(f"{path}: no free temporary name beside it")
-
-
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    """Run ``write(tmp)`` on a temporary name beside ``path``, then rename it to ``path``."""
-    tmp = _temporary_name(path)
     try:
-        write(tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
+        write_atomic(path, write, suffix_last=True)
+    except OSError as exc:
+        if not (exc.strerror and exc.strerror.startswith(f"{path}: ")):
+            raise
+        named = OSError(exc.strerror)
+        named.errno = exc.errno
+        raise named from None
 
 
 def _oiio_write(tmp: Path, target: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> None:
@@ -911,7 +878,7 @@ def write_exr(
     spec.attribute("compression", "zip")
     for name, value in (attributes or {}).items():
         _set_attribute(spec, str(name), value)
-    _write_atomic(path, lambda tmp: _oiio_write(tmp, path, spec, a))
+    _write_named(path, lambda tmp: _oiio_write(tmp, path, spec, a))
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray, *, colorspace: str = "srgb") -> None:
@@ -969,7 +936,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, colorspace: str =
     if _PREVIEW_SUFFIXES[suffix] == "jpeg":
         spec.attribute("Compression", "jpeg:95")
         spec.attribute("jpeg:subsampling", "4:4:4")  # no chroma subsampling: a preview, not a photo
-    _write_atomic(path, lambda tmp: _oiio_write(tmp, path, spec, q))
+    _write_named(path, lambda tmp: _oiio_write(tmp, path, spec, q))
 
 
 def read_float(

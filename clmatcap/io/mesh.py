@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from clmatcap.conventions import rotation_matrix
 from clmatcap.io.meshfile import load_mesh
 
 log = logging.getLogger(__name__)
@@ -425,20 +426,17 @@ def axis_rotation(axis: str | np.ndarray, degrees: float) -> np.ndarray:
     Returns
     -------
     numpy.ndarray
-        (3, 3) float64 with ``R @ v`` the rotated vector.
+        (3, 3) float64 with ``R @ v`` the rotated vector
+        (:func:`clmatcap.conventions.rotation_matrix`, here for lowercase names only).
     """
     if isinstance(axis, str):
         if axis not in ("x", "y", "z"):
             raise ValueError(f"axis must be 'x', 'y', 'z' or a 3-vector, got {axis!r}")
-        a = np.eye(3)["xyz".index(axis)]
     else:
         a = np.asarray(axis, dtype=np.float64)
         if a.shape != (3,) or not np.all(np.isfinite(a)) or not np.linalg.norm(a) > 0:
             raise ValueError(f"axis must be a non-zero finite 3-vector, got {axis!r}")
-        a = a / np.linalg.norm(a)
-    th = math.radians(degrees)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + math.sin(th) * k + (1 - math.cos(th)) * (k @ k)  # Rodrigues
+    return rotation_matrix(axis, degrees)
 
 
 __all__ = [
