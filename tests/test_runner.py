@@ -782,7 +782,7 @@ def test_sigterm_writes_the_report_without_waiting_for_the_files_in_flight(tmp_p
             proc.kill()
     if proc.returncode == 0:
         pytest.skip("the run finished before the SIGTERM arrived: timing window missed")
-    assert proc.returncode != 0, stderr.decode()
+    assert proc.returncode == 143, stderr.decode()
     report = json.loads(report_path.read_text())
     jsonschema.validate(report, report_schema())
     assert report["totals"]["interrupted"] is True and report["totals"]["signal"] == "SIGTERM"
