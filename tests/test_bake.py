@@ -1,4 +1,5 @@
-"""Baking back to MatCaps: pixels against the renderer, the Blender EXR's channels and parts, turntables, CLI."""
+"""Baking back to MatCaps: pixels against the renderer, the Blender EXR's channels and parts,
+turntables, CLI."""
 
 from __future__ import annotations
 

@@ -134,7 +134,7 @@ class Appearance:
 
     @classmethod
     def from_decomposition(cls, dec) -> Appearance:
-        """The appearance of an in-memory :class:`clmatcap.decompose.pipeline.Decomposition` (no file round trip)."""
+        """The appearance of an in-memory :class:`~clmatcap.decompose.pipeline.Decomposition`."""
         layers = [
             Layer(
                 name=c.name, pmap=c.pmap, base_color=c.estimate.base_color, nu=c.estimate.nu, mu=c.estimate.mu

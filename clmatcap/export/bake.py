@@ -154,7 +154,9 @@ def write_bake(path: str | Path, layers: dict[str, np.ndarray], *, attributes: d
             # Blender's own studio-light EXRs carry this; its reader takes "layer.channel" names as
             # passes either way, the attribute only helps older versions recognise the file.
             "BlenderMultiChannel": "Blender V2.55.1 and newer",
-            "clmatcap:bake": "blender studio-light matcap: diffuse = low component, specular = high component",
+            "clmatcap:bake": (
+                "blender studio-light matcap: diffuse = low component, specular = high component"
+            ),
             "clmatcap:layout": "matcap: centre faces the viewer, right = +x, up = +y",
         }
         attrs.update(attributes or {})

@@ -42,6 +42,7 @@ import re
 import tempfile
 import urllib.parse
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -357,8 +358,8 @@ def _row_html(row: Row, thumb: int, shown=str) -> str:
         f'data-time="{_number(total)}" data-verdict="{VERDICTS.index(quality["verdict"])}"'
     )
     params = "".join(
-        f'<div class="p"><b>{name}</b> {_swatch(c.get("base_color"))} ν {_fmt(c.get("nu"))} · µ {_fmt(c.get("mu"))}'
-        f"</div>"
+        f'<div class="p"><b>{name}</b> {_swatch(c.get("base_color"))} '
+        f"ν {_fmt(c.get('nu'))} · µ {_fmt(c.get('mu'))}</div>"
         for name, c in (("low", low), ("high", high))
     )
     warn = "".join(f"<li>{_esc(shown(w))}</li>" for w in warnings)
@@ -380,80 +381,9 @@ def _row_html(row: Row, thumb: int, shown=str) -> str:
     )
 
 
-_CSS = """
-:root{--bg:#16181c;--fg:#e6e6e6;--dim:#9aa0a6;--line:#2a2e35;--card:#1d2026;--accent:#f0b429}
-*{box-sizing:border-box}body{margin:0;background:var(--bg);color:var(--fg);
-font:14px/1.4 system-ui,-apple-system,"Segoe UI",Roboto,sans-serif}
-header{padding:18px 24px;border-bottom:1px solid var(--line)}h1{margin:0 0 4px;font-size:20px;font-weight:600}
-header p{margin:0;color:var(--dim)}main{padding:0 24px 40px}
-table{border-collapse:collapse;width:100%;margin-top:12px}
-thead th{position:sticky;top:0;background:var(--card);z-index:2;text-align:left;font-weight:600;
-padding:8px;border-bottom:1px solid var(--line);white-space:nowrap}
-th button{all:unset;cursor:pointer;color:var(--accent)}th button:hover{text-decoration:underline}
-th button[data-dir=asc]::after{content:" ▲"}th button[data-dir=desc]::after{content:" ▼"}
-td{padding:6px 8px;border-bottom:1px solid var(--line);vertical-align:middle}
-tbody tr:hover{background:#1b1e24}td img{display:block;background:#0c0d0f;border-radius:4px}
-td.maps img+img{margin-top:4px}td.name{min-width:150px;max-width:230px;overflow-wrap:anywhere}
-td.name small{color:var(--dim)}td.num{white-space:nowrap;text-align:right}
-.p{white-space:nowrap;margin:2px 0}.sw{display:inline-block;width:14px;height:14px;border-radius:3px;
-vertical-align:-2px;border:1px solid #0008;margin:0 4px}
-.warn{max-width:240px}.warn ul{margin:0;padding-left:16px;color:#f7c873;font-size:12px;overflow-wrap:anywhere}.missing{color:var(--dim)}
-.in{position:relative;display:inline-block}.in svg{position:absolute;left:0;top:0;pointer-events:none}
-.in circle,.in rect{fill:none;stroke-width:calc(2px * var(--px))}
-.in circle{stroke:#ffffff55}.roi-low{stroke:#f0b429}.roi-high{stroke:#33d1ff}
-.legend span{margin-right:14px}.failures{background:#2a1c1c;border:1px solid #5a2a2a;border-radius:6px;
-padding:10px 16px;margin-top:16px}.failures li{margin:3px 0}.failures code{color:#ffb4b4}
-.quality{max-width:220px}.quality ul{margin:4px 0 0;padding-left:16px;font-size:12px;overflow-wrap:anywhere}
-.badge{display:inline-block;padding:1px 7px;border-radius:9px;font-size:12px;font-weight:600}
-.badge.ok{background:#1f3a27;color:#8fe0a6}.badge.suspect{background:#4a3a12;color:#f7c873}
-.badge.degenerate{background:#5a2323;color:#ffb4b4}
-#selftest-result{display:none}
-"""
-
-# First thing in <head>: catch every error and console.error before anything else runs.
-_GUARD_JS = """
-window.__errors=[];
-window.addEventListener('error',function(e){var t=e.target;
- window.__errors.push(t&&t.tagName?('resource '+t.tagName+' '+(t.src||t.href)):String(e.message));},true);
-(function(){var ce=console.error;console.error=function(){window.__errors.push(
- Array.prototype.map.call(arguments,String).join(' '));return ce.apply(console,arguments);};})();
-"""
-
-_PAGE_JS = """
-(function(){
-var body=document.querySelector('#rows');
-document.querySelectorAll('th button[data-key]').forEach(function(b){
- b.addEventListener('click',function(){
-  var key=b.dataset.key,dir=b.dataset.dir?(b.dataset.dir==='asc'?'desc':'asc'):(b.dataset.first||'asc');
-  document.querySelectorAll('th button').forEach(function(o){delete o.dataset.dir;});
-  b.dataset.dir=dir;var sign=dir==='asc'?1:-1;
-  var rows=Array.prototype.slice.call(body.rows);
-  rows.sort(function(a,c){var x=a.dataset[key],y=c.dataset[key];
-   if(key==='name')return sign*x.localeCompare(y);
-   if(x===''&&y==='')return 0;if(x==='')return 1;if(y==='')return -1;return sign*(parseFloat(x)-parseFloat(y));});
-  var frag=document.createDocumentFragment();rows.forEach(function(r){frag.appendChild(r);});body.appendChild(frag);
- });});
-if(location.hash==='#selftest'){
- var imgs=Array.prototype.slice.call(document.images);
- imgs.forEach(function(i){i.loading='eager';});
- var t0=Date.now();
- (function wait(){
-  var pending=imgs.filter(function(i){return !i.complete;});
-  if(pending.length&&Date.now()-t0<20000){setTimeout(wait,50);return;}
-  var broken=imgs.filter(function(i){return !(i.naturalWidth>0);}).map(function(i){return i.getAttribute('src').slice(0,80);});
-  var out=document.getElementById('selftest-result');
-  var sortBy=document.querySelector('th button[data-key=nuLow]');sortBy.click();
-  var sorted=Array.prototype.map.call(body.rows,function(r){return r.dataset.nuLow;});
-  var dir=sortBy.dataset.dir,byVerdict=document.querySelector('th button[data-key=verdict]');byVerdict.click();
-  var verdicts=Array.prototype.map.call(body.rows,function(r){return r.dataset.verdict;});
-  out.textContent=JSON.stringify({images:imgs.length,rows:body.rows.length,broken:broken,
-   pending:pending.length,errors:window.__errors,sorted_nu_low:sorted,sort_dir:dir,
-   sorted_verdict:verdicts,verdict_dir:byVerdict.dataset.dir});
-  out.setAttribute('data-done','1');
- })();
-}
-})();
-"""
+def _asset(name: str) -> str:
+    """A file of the page's own CSS or JavaScript, shipped in ``report_page/``."""
+    return (resources.files("clmatcap.export") / "report_page" / name).read_text(encoding="utf-8")
 
 
 def _report_files(reports: list[dict]):
@@ -538,7 +468,7 @@ def render_page(
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width,initial-scale=1">'
-        f"<title>{html.escape(title)}</title><script>{_GUARD_JS}</script><style>{_CSS}</style></head><body>"
+        f"<title>{html.escape(title)}</title><script>{_asset('guard.js')}</script><style>{_asset('report.css')}</style></head><body>"
         f"<header><h1>{html.escape(title)}</h1><p>{html.escape(summary)}. "
         "Components are each layer rendered alone; maps are white balanced (÷ α0), front half left; "
         "sRGB, clipped to [0, 1].</p>"
@@ -546,7 +476,7 @@ def render_page(
         '<span style="color:#33d1ff">▭ high ROIs</span><span>○ disk</span></p></header>'
         f"<main>{_failures_html(reports, shown)}"
         f'<table><thead>{head}</thead><tbody id="rows">{body}</tbody></table>'
-        f'<pre id="selftest-result"></pre></main><script>{_PAGE_JS}</script></body></html>\n'
+        f'<pre id="selftest-result"></pre></main><script>{_asset("report.js")}</script></body></html>\n'
     )
 
 
