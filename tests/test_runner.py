@@ -740,6 +740,20 @@ def test_the_rate_is_over_conversions_and_absent_when_nothing_was_converted(tmp_
     assert report["totals"]["converted_per_second"] == 0.5 and report["totals"]["seconds"] == 10.0
     assert "0.50 files/s converted (over 8.00 s)" in summary_table(report)
     jsonschema.validate({**report, "output": "o"}, report_schema())
+    # A stopped run: 2 converted in 8 s, 18 never started, are 0.25 files/s, not 2.5.
+    stopped = [
+        *(Outcome(job(i), "converted", timings_s={"total": 4.0}) for i in range(2)),
+        *(Outcome(job(2 + i), "not_started") for i in range(18)),
+    ]
+    report = build_report(
+        stopped,
+        seconds=8.0,
+        interrupted=True,
+        signal="SIGTERM",
+        executor={"kind": "in-process", "workers": 1},
+    )
+    assert report["totals"]["files"] == 20 and report["totals"]["files_per_second"] == 0.25
+    jsonschema.validate({**report, "output": "o"}, report_schema())
 
 
 def test_the_run_shows_info_lines_by_package_prefix():

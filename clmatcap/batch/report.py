@@ -74,7 +74,8 @@ def build_report(
         ``converted``, ``skipped``, ``failed``, ``not_started``, ``seconds``,
         ``files_per_second``, ``conversion_seconds``, ``converted_per_second``,
         ``stage_seconds``, ``interrupted``, ``signal``, ``suspect``,
-        ``degenerate``).  ``converted_per_second`` is over
+        ``degenerate``).  ``files_per_second`` counts the files converted, skipped
+        or failed (not those left unstarted) over ``seconds``; ``converted_per_second`` is over
         ``conversion_seconds`` (0 when nothing was converted).  ``suspect`` and
         ``degenerate`` count converted and skipped files alike.
     """
@@ -117,7 +118,8 @@ def build_report(
             "failed": counts["failed"],
             "not_started": counts["not_started"],
             "seconds": round(seconds, 4),
-            "files_per_second": round(len(outcomes) / seconds, 4),
+            # Files the run dealt with: those an interruption left unstarted are no part of the rate.
+            "files_per_second": round((len(outcomes) - counts["not_started"]) / seconds, 4),
             "conversion_seconds": round(busy, 4) if counts["converted"] else 0.0,
             "converted_per_second": round(counts["converted"] / busy, 4) if counts["converted"] else 0.0,
             "stage_seconds": {s: round(v, 4) for s, v in stage_seconds.items()},
