@@ -1,17 +1,20 @@
-"""Remake docs/images/scaling.png: per-stage time against pixel count, 128² to 2048².
+"""Remake docs/images/scaling.png: per-stage time against pixel count, 512² to 4096².
 
-    python docs/make_scaling_plot.py [--repeats 1] [--classes smooth,sharp-noisy-8-bit]
+    python docs/make_scaling_plot.py [--repeats 1] [--warmup 1] [--sizes 512,1024,2048,4096]
+                                     [--classes rough-clay,art:polyscope_jade]
 
-Runs clmatcap's benchmark (generated MatCaps, end to end in a warm process) at
-each size and draws the median time of every stage on log-log axes, with a
-line of slope 1 (cost proportional to the pixel count) for reference.  The
-numbers go to docs/images/scaling.json.
+Runs clmatcap's benchmark (generated MatCaps and real art resampled from
+``../shared/matcaps``, end to end in a warm process) at each size and draws
+the median time of every stage on log-log axes, with a line of slope 1 (cost
+proportional to the pixel count) for reference, one panel per class.  The
+numbers go to docs/images/scaling.json, with the device that gave them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 
 import matplotlib
@@ -20,22 +23,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from clmatcap.opencl.device import get_context  # noqa: E402
-from clmatcap.validation.bench import run_bench  # noqa: E402
+from clmatcap.validation.bench import STAGES, run_bench  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-SIZES = (128, 256, 512, 1024, 2048)
-STAGES = ("read", "separate", "estimate", "unwarp", "inpaint", "write", "total")
+SIZES = "512,1024,2048,4096"
+CLASSES = "rough-clay,art:polyscope_jade"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=1)
-    parser.add_argument("--classes", default="smooth,sharp-noisy-8-bit")
-    args = parser.parse_args()
-    ctx = get_context()
-    classes = args.classes.split(",")
-    result = run_bench(ctx, sizes=SIZES, classes=classes, repeats=args.repeats)
-    (HERE / "images" / "scaling.json").write_text(json.dumps(result, indent=2))
+def draw(result: dict, path: Path) -> None:
+    """One log-log panel per class: seconds per stage against pixels, and a slope-1 guide."""
+    classes = list(dict.fromkeys(c["class"] for c in result["cases"]))
     fig, axes = plt.subplots(1, len(classes), figsize=(6 * len(classes), 4.5), squeeze=False)
     for ax, cls in zip(axes[0], classes):
         cases = [c for c in result["cases"] if c["class"] == cls]
@@ -57,7 +54,30 @@ def main() -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(HERE / "images" / "scaling.png", dpi=100)
+    fig.savefig(path, dpi=100)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--sizes", default=SIZES)
+    parser.add_argument("--classes", default=CLASSES)
+    parser.add_argument("--from-json", type=Path, help="Redraw from a saved scaling.json instead of running.")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.from_json:
+        result = json.loads(args.from_json.read_text())
+    else:
+        result = run_bench(
+            get_context(),
+            sizes=[int(s) for s in args.sizes.split(",")],
+            classes=args.classes.split(","),
+            repeats=args.repeats,
+            warmup=args.warmup,
+        )
+        (HERE / "images" / "scaling.json").write_text(json.dumps(result, indent=2))
+    draw(result, HERE / "images" / "scaling.png")
 
 
 if __name__ == "__main__":

@@ -3,68 +3,78 @@
  *   erode(p)  = min_{q : n_p.n_q > 0} v_q / (n_p . n_q)
  *   dilate(p) = max_{q : n_p.n_q > 0} v_q * (n_p . n_q)
  *
- * per colour channel, over every disk pixel q.  Built twice: -DDILATE=1 gives
- * the dilation, -DDILATE=0 the erosion.  Disk pixels come as a compact list
- * (structure of arrays nx, ny, nz; values v[c * m + q] for channel c) in
- * block-major order: block k holds the pixels start[k] .. start[k] + count[k].
+ * per colour channel, over every disk pixel q.  Disk pixels come as a
+ * compact list (structure of arrays nx, ny, nz; values v[c * m + q] for
+ * channel c) for the reference, and in the padded block-major layout
+ * (block k holds slots k * SLOTS .. k * SLOTS + count[k] - 1, the rest zero)
+ * for the branch and bound.
  *
  * Values are >= 0 (the caller clamps), so for the dilation a pair with
  * n_p.n_q <= 0 contributes v_q * (n_p.n_q) <= 0 <= the self term and needs no
  * test; the erosion must skip such pairs.
  *
  * Two ways to evaluate the same definition:
- *  - morph_reference: one work item per query pixel, all m pixels: O(m^2).
- *  - block_stats / super_stats / block_candidates / dilate_blocks: exact
- *    branch and bound over 8 x 8 blocks of pixels (and 4 x 4 super-blocks of
- *    blocks).  Each block has a cone (centre c, angle beta) bounding its
- *    normals and per-channel extreme values, so for a query block T and a
- *    source block N the value any pair can reach is bounded by the extreme
+ *  - morph_reference_erode / _dilate: one work item per query pixel, all m
+ *    pixels: O(m^2).
+ *  - block_stats / group_stats / block_boxes / block_candidates /
+ *    dilate_blocks: exact branch and bound over BLOCK x BLOCK blocks of
+ *    pixels (and 4 x 4 super-blocks of blocks, 4 x 4 hyper-blocks of
+ *    super-blocks).  Each block has a cone (centre c, angle beta) bounding
+ *    its normals and per-channel extreme values, so for a query block T and
+ *    a source block N the value any pair can reach is bounded by the extreme
  *    value and the smallest possible angle between the cones.  A bound every
  *    pixel of T is sure to reach (the extreme pixel of some block, at the
  *    largest angle it can be from T) prunes the blocks that cannot beat it;
- *    the survivors are evaluated exactly, by the same products as the
- *    reference, so both agree to float rounding.
+ *    the survivors are tested per pixel against an oriented box around each
+ *    block's points w_q n_q (a second-order bound), and evaluated exactly, by
+ *    the same products as the reference, so both agree to float rounding.
+ *    Only the dilation runs this way; the erosion is 1 / D(1 / v) (see
+ *    dilate_blocks).
  */
 #include "common.h"
 
-#ifndef DILATE
-#error "build with -DDILATE=0 (erosion) or -DDILATE=1 (dilation)"
+/* The block side comes from clmatcap.decompose.separate.BLOCK; a block's
+ * SLOTS pixels are LANES 16-wide vectors in dilate_blocks. */
+#ifndef BLOCK
+#error "BLOCK is a build option (see clmatcap/decompose/separate.py)"
+#endif
+#define SLOTS (BLOCK * BLOCK)
+#define LANES (SLOTS / 16)
+#if LANES * 16 != SLOTS || (LANES != 1 && LANES != 4)
+#error "BLOCK must be 4 or 8"
 #endif
 
 #define INF_F __builtin_inff()
 
-#if DILATE
-#define START_VALUE (-INF_F)
-/* dilate: keep the largest v * d */
-#define ACCUMULATE(r, v, d) { float t_ = (v) * (d); r = t_ > r ? t_ : r; }
-#else
-#define START_VALUE INF_F
-/* erode: keep the smallest v / d over pairs in the same hemisphere */
-#define ACCUMULATE(r, v, d) { float t_ = (d) > 0.0f ? (v) / (d) : INF_F; r = t_ < r ? t_ : r; }
-#endif
-
 /* ---------------------------------------------------------------- reference */
 
+/* dilate: keep the largest v * d */
+#define DILATE_ACC(r, v, d) { float t_ = (v) * (d); r = t_ > r ? t_ : r; }
+/* erode: keep the smallest v / d over pairs in the same hemisphere */
+#define ERODE_ACC(r, v, d) { float t_ = (d) > 0.0f ? (v) / (d) : INF_F; r = t_ < r ? t_ : r; }
+
 /* One work item: query pixel p = get_global_id(0) < m; out[c * m + p]. */
-__kernel void morph_reference(const int m,
-                              __global const float *nx, __global const float *ny,
-                              __global const float *nz, __global const float *v,
-                              __global float *out)
-{
-    const int p = get_global_id(0);
-    if (p >= m) return;
-    const float px = nx[p], py = ny[p], pz = nz[p];
-    float r0 = START_VALUE, r1 = START_VALUE, r2 = START_VALUE;
-    for (int q = 0; q < m; ++q) {
-        const float d = pair_dot(px, py, pz, nx[q], ny[q], nz[q]);
-        ACCUMULATE(r0, v[q], d);
-        ACCUMULATE(r1, v[m + q], d);
-        ACCUMULATE(r2, v[2 * m + q], d);
-    }
-    out[p] = r0;
-    out[m + p] = r1;
-    out[2 * m + p] = r2;
+#define REFERENCE_KERNEL(NAME, START, ACCUMULATE) \
+__kernel void NAME(const int m, __global const float *nx, __global const float *ny, \
+                   __global const float *nz, __global const float *v, __global float *out) \
+{ \
+    const int p = get_global_id(0); \
+    if (p >= m) return; \
+    const float px = nx[p], py = ny[p], pz = nz[p]; \
+    float r0 = START, r1 = START, r2 = START; \
+    for (int q = 0; q < m; ++q) { \
+        const float d = pair_dot(px, py, pz, nx[q], ny[q], nz[q]); \
+        ACCUMULATE(r0, v[q], d); \
+        ACCUMULATE(r1, v[m + q], d); \
+        ACCUMULATE(r2, v[2 * m + q], d); \
+    } \
+    out[p] = r0; \
+    out[m + p] = r1; \
+    out[2 * m + p] = r2; \
 }
+
+REFERENCE_KERNEL(morph_reference_erode, INF_F, ERODE_ACC)
+REFERENCE_KERNEL(morph_reference_dilate, -INF_F, DILATE_ACC)
 
 /* ------------------------------------------------------------ branch & bound */
 
@@ -121,7 +131,8 @@ inline int may_beat(float e, float cc, float b)
  * (and the block k_c that gives it), then the source blocks that may beat
  * it, found by descending from the super-blocks; the bound tightens as the
  * descent meets blocks whose extreme pixel every pixel of T reaches.  They
- * are listed in T's slab candidates[T * cap ...], T and the final k_c first
+ * are listed in T's slab candidates[(T - t0) * cap ...] (query blocks t0 ..
+ * t0 + nquery - 1 run in one launch), T and the final k_c first
  * so that the evaluation starts from a good bound; count[T] says how many
  * there are, even past cap (the caller then runs it again with a larger cap). */
 /* The bound every pixel of the query block (cone ct, cst) reaches through
@@ -143,7 +154,8 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
     return may_beat(e0, cc, b0) || may_beat(e1, cc, b1) || may_beat(e2, cc, b2);
 }
 
-__kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers, const int cap,
+__kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers,
+                               const int t0, const int nquery, const int cap,
                                __global const float4 *cone, __global const float2 *cone_cs,
                                __global const float *ext, __global const float4 *ext_n,
                                __global const float *own,
@@ -155,15 +167,16 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                                __global const int *hbest, __global const int *hstart,
                                __global int *count, __global int *candidates)
 {
-    const int t = get_global_id(0);
-    if (t >= nblocks) return;
+    const int i = get_global_id(0);
+    if (i >= nquery) return;
+    const int t = t0 + i;
     const float4 ct = cone[t];
     const float2 cst = cone_cs[t];
     float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
     int k0 = t, k1 = t, k2 = t;
     for (int h = 0; h < nhypers; ++h)
         REACH_GROUP(hext, hext_n, hbest, nhypers, h, 1)
-    const int base = t * cap, limit = base + cap;
+    const int base = i * cap, limit = base + cap;
     int n = base;
     /* the seeds come first, without repeats */
     const int seed[4] = {t, k0, k1, k2};
@@ -227,19 +240,35 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     }
 }
 
-/* One work item per query block T, its 64 pixel slots held as four 16-wide
- * vectors (lanes are query pixels).  It runs through T's surviving source
- * blocks, skips a block when no lane can gain from it (per-pixel cone bound
- * against that pixel's best so far, all 64 tested at once), and otherwise
- * takes the block's 64 source pixels one by one, each against all 64 query
- * pixels.  Blocks are padded to 64 slots with zero normals and zero values,
- * which can never win a maximum.
+/* One work item per query block T, its SLOTS pixel slots held as LANES
+ * 16-wide vectors (lanes are query pixels).  It runs through T's surviving
+ * source blocks and skips a block when no lane can gain from it, and
+ * otherwise takes the block's source pixels one by one, each against all
+ * query pixels.  Blocks are padded to SLOTS slots with zero normals and zero
+ * values, which can never win a maximum.
+ *
+ * A lane may gain from block k in channel c only if two upper bounds on
+ * max_q w_q (n_p . n_q) over the block both exceed its best so far:
+ *  - the cone bound e * cos(closest angle), first order in the block's size;
+ *  - the box bound: the points w_q n_q of the block lie in an oriented box
+ *    (centre, axes a_i with half-extents h_i; the thinnest axis is the
+ *    normal of the surface they sample), and the support of a box in
+ *    direction n is centre.n + sum_i h_i |a_i . n|.  Near the direction in
+ *    which the block wins it is tight to second order, so blocks a few steps
+ *    from the winner already fail it.  Blocks holding +inf (e = inf) have no
+ *    box; the cone bound decides alone.
+ * The host widens each box by a few float32 ulps of the block's largest
+ * value, so a block the test skips cannot hold a product above the lane's
+ * best (up to that rounding): the result is the reference's.
  *
  * Only the dilation D(w)(p) = max_q w_q (n_p . n_q) runs here: the erosion is
  * 1 / D(1 / v), since min_q v_q / d = 1 / max_q d / v_q over d > 0, and pairs
  * with d <= 0 give d / v_q <= 0 (or NaN for 0 * inf, which ?: ignores) below
- * the self term.  That trades three divisions per pair for one per pixel. */
-#define SLOTS 64
+ * the self term.  That trades three divisions per pair for one per pixel.
+ *
+ * Query blocks t0 .. t0 + nquery - 1 run in one launch; their candidate
+ * lists sit at candidates[(t - t0) * cap ...].  work[2t], work[2t + 1]: how
+ * many source blocks the lane test saw and how many were evaluated. */
 #define MAX16(r, t) r = (t) > r ? (t) : r
 
 inline int any16(int16 m)
@@ -250,58 +279,156 @@ inline int any16(int16 m)
     return (c.x | c.y) != 0;
 }
 
-/* Lanes whose pixel may gain from a block of cone (ck, csk) and maxima e. */
-inline int16 gains16(float16 px, float16 py, float16 pz, float4 ck, float2 csk,
-                     float e0, float e1, float e2, float16 b0, float16 b1, float16 b2)
+inline float16 abs16(float16 x) { return x < 0.0f ? -x : x; }
+
+/* Lanes whose pixel the box (c, a1, a2, a3; h_i in the axes' w) may lift above b. */
+inline int16 box_gains16(float16 px, float16 py, float16 pz, __global const float4 *box, float16 b)
+{
+    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
+    const float16 s = px * c.x + py * c.y + pz * c.z
+        + a1.w * abs16(px * a1.x + py * a1.y + pz * a1.z)
+        + a2.w * abs16(px * a2.x + py * a2.y + pz * a2.z)
+        + a3.w * abs16(px * a3.x + py * a3.y + pz * a3.z);
+    return s > b;
+}
+
+/* Lanes whose pixel block k (cone ck, csk) may lift above b through its largest value e. */
+inline int16 cone_gains16(float16 px, float16 py, float16 pz, float4 ck, float2 csk, float e, float16 b)
 {
     const float16 ca = px * ck.x + py * ck.y + pz * ck.z;
     const float16 s2 = 1.0f - ca * ca;
     const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
     const float16 cc = ca >= csk.x ? (float16)(1.0f) : ca * csk.x + sa * csk.y;
-    const float16 slack = 1.0f - 1e-6f;
-    return (e0 * cc > b0 * slack) | (e1 * cc > b1 * slack) | (e2 * cc > b2 * slack);
+    return e * cc > b * (1.0f - 1e-6f);
 }
 
+/* May some lane gain in one channel?  The box test where the block's values
+ * are finite (tighter, and no square roots), the cone test where not. */
+inline int channel_gains(float16 px, float16 py, float16 pz, float4 ck, float2 csk, float e, float16 b,
+                         __global const float4 *box)
+{
+    return any16(e < INF_F ? box_gains16(px, py, pz, box, b) : cone_gains16(px, py, pz, ck, csk, e, b));
+}
+
+/* The largest x . n over the 8 corners x of a box and the unit n within the
+ * query cone (ct, angle with cosine and sine cst): |x| cos(max(0, a - beta))
+ * with cos a = x . ct / |x|.  The box is the hull of its corners, so this
+ * bounds what any of its points gives any pixel of the query block. */
+inline float box_cone_bound(__global const float4 *box, float4 ct, float2 cst)
+{
+    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
+    const float3 u = (float3)(a1.x, a1.y, a1.z) * a1.w, v = (float3)(a2.x, a2.y, a2.z) * a2.w,
+                 z = (float3)(a3.x, a3.y, a3.z) * a3.w;
+    const float3 cc = (float3)(c.x, c.y, c.z);
+    float best = -INF_F;
+    for (int corner = 0; corner < 8; ++corner) {
+        const float3 x = cc + ((corner & 1) ? u : -u) + ((corner & 2) ? v : -v) + ((corner & 4) ? z : -z);
+        const float d = CONE_DOT(x, ct), l2 = CONE_DOT(x, x);
+        const float len = sqrt_f(l2), s2 = l2 - d * d;
+        const float r = d >= len * cst.x ? len : d * cst.x + (s2 > 0.0f ? sqrt_f(s2) : 0.0f) * cst.y;
+        best = r > best ? r : best;
+    }
+    return best;
+}
+
+inline float min16(float16 x)
+{
+    float8 a = x.lo < x.hi ? x.lo : x.hi;
+    float4 b = a.lo < a.hi ? a.lo : a.hi;
+    float2 c = b.lo < b.hi ? b.lo : b.hi;
+    return c.x < c.y ? c.x : c.y;
+}
+
+#define MIN16(r, x) r = (x) < r ? (x) : r
+
+/* Per channel, the smallest best-so-far over the block's lanes: a source
+ * block that cannot beat it anywhere in the query cone helps no lane. */
+#define LANES_MIN(i) MIN16(l0, a##i); MIN16(l1, b##i); MIN16(l2, c##i);
+
 #define LANES_DECL(i) \
-    const float16 px##i = vload16(4 * t + i, nx), py##i = vload16(4 * t + i, ny), pz##i = vload16(4 * t + i, nz); \
+    const float16 px##i = vload16(LANES * t + i, nx), py##i = vload16(LANES * t + i, ny), \
+                  pz##i = vload16(LANES * t + i, nz); \
     float16 a##i = (float16)(-INF_F), b##i = (float16)(-INF_F), c##i = (float16)(-INF_F);
 
-#define LANES_GAIN(i) gains16(px##i, py##i, pz##i, ck, csk, e0, e1, e2, a##i, b##i, c##i)
+/* f_i: some lane of vector i may gain in a channel the block test let through */
+#define LANES_GAIN(i) \
+    const int f##i = (h0 && channel_gains(px##i, py##i, pz##i, ck, csk, e0, a##i, box0)) \
+        || (h1 && channel_gains(px##i, py##i, pz##i, ck, csk, e1, b##i, box1)) \
+        || (h2 && channel_gains(px##i, py##i, pz##i, ck, csk, e2, c##i, box2));
+
+/* the block's source pixels against the lanes of vector i, if any may gain */
+#define LANES_EVAL(i) \
+    if (f##i) { \
+        for (int q = k * SLOTS; q < q_end; ++q) { \
+            const float qx = nx[q], qy = ny[q], qz = nz[q]; \
+            const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q]; \
+            LANES_STEP(i) \
+        } \
+    }
 
 #define LANES_STEP(i) { \
     const float16 d = px##i * qx + py##i * qy + pz##i * qz; \
     MAX16(a##i, w0 * d); MAX16(b##i, w1 * d); MAX16(c##i, w2 * d); }
 
 #define LANES_STORE(i) \
-    vstore16(a##i, 4 * t + i, out); vstore16(b##i, 4 * t + i, out + n); vstore16(c##i, 4 * t + i, out + 2 * n);
+    vstore16(a##i, LANES * t + i, out); vstore16(b##i, LANES * t + i, out + n); \
+    vstore16(c##i, LANES * t + i, out + 2 * n);
 
-__kernel void dilate_blocks(const int n, const int nblocks,
+/* The lane vectors of one query block, unrolled (private arrays would spill). */
+#if LANES == 1
+#define FOR_LANES(X) X(0)
+#define ANY_GAIN() (f0)
+#elif LANES == 4
+#define FOR_LANES(X) X(0) X(1) X(2) X(3)
+#define ANY_GAIN() (f0 || f1 || f2 || f3)
+#endif
+
+__kernel void dilate_blocks(const int n, const int nblocks, const int t0, const int nquery,
                             __global const float *nx, __global const float *ny,
                             __global const float *nz, __global const float *w,
                             __global const float4 *cone, __global const float2 *cone_cs,
-                            __global const float *ext, const int cap,
+                            __global const float *ext, __global const float4 *box, const int cap,
                             __global const int *count, __global const int *candidates,
-                            __global float *out)
+                            __global float *out, __global int *work)
 {
-    const int t = get_global_id(0);
-    if (t >= nblocks) return;
-    LANES_DECL(0) LANES_DECL(1) LANES_DECL(2) LANES_DECL(3)
-    const int c_end = t * cap + count[t];
-    for (int c = t * cap; c < c_end; ++c) {
+    const int i = get_global_id(0);
+    if (i >= nquery) return;
+    int tested = 0, evaluated = 0;
+    const int t = t0 + i;
+    FOR_LANES(LANES_DECL)
+    const float4 ct = cone[t];
+    const float2 cst = cone_cs[t];
+    float m0 = -INF_F, m1 = -INF_F, m2 = -INF_F;   /* smallest lane bests, per channel */
+    const int c_end = i * cap + count[t];
+    for (int c = i * cap; c < c_end; ++c) {
         const int k = candidates[c];
         const float4 ck = cone[k];
         const float2 csk = cone_cs[k];
         const float e0 = ext[k], e1 = ext[nblocks + k], e2 = ext[2 * nblocks + k];
-        if (!any16(LANES_GAIN(0) | LANES_GAIN(1) | LANES_GAIN(2) | LANES_GAIN(3)))
+        __global const float4 *box0 = box + 4 * k, *box1 = box + 4 * (nblocks + k),
+                              *box2 = box + 4 * (2 * nblocks + k);
+        /* the whole block first, with scalars: a channel helps no lane if it
+         * cannot beat the smallest lane best anywhere in the query cone */
+        const float cc = cos_closest(CONE_DOT(ct, ck), cst.x, cst.y, csk.x, csk.y);
+        const int h0 = may_beat(e0, cc, m0) && !(e0 < INF_F && box_cone_bound(box0, ct, cst) <= m0);
+        const int h1 = may_beat(e1, cc, m1) && !(e1 < INF_F && box_cone_bound(box1, ct, cst) <= m1);
+        const int h2 = may_beat(e2, cc, m2) && !(e2 < INF_F && box_cone_bound(box2, ct, cst) <= m2);
+        if (!(h0 || h1 || h2))
             continue;
+        ++tested;
+        FOR_LANES(LANES_GAIN)
+        if (!ANY_GAIN())
+            continue;
+        ++evaluated;
         const int q_end = (k + 1) * SLOTS;
-        for (int q = k * SLOTS; q < q_end; ++q) {
-            const float qx = nx[q], qy = ny[q], qz = nz[q];
-            const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q];
-            LANES_STEP(0) LANES_STEP(1) LANES_STEP(2) LANES_STEP(3)
-        }
+        FOR_LANES(LANES_EVAL)
+        float16 l0 = (float16)(INF_F), l1 = (float16)(INF_F), l2 = (float16)(INF_F);
+        FOR_LANES(LANES_MIN)
+        m0 = min16(l0); m1 = min16(l1); m2 = min16(l2);
     }
-    LANES_STORE(0) LANES_STORE(1) LANES_STORE(2) LANES_STORE(3)
+    FOR_LANES(LANES_STORE)
+    work[2 * t] = tested;
+    work[2 * t + 1] = evaluated;
 }
 
 /* One work item per block k: per channel the largest value (ext), the normal
@@ -354,14 +481,79 @@ __kernel void group_stats(const int ngroups, const int nchildren, __global const
     }
 }
 
-/* w -> 1 / w on disk pixels (nz > 0), padding stays 0: the erosion as a
- * dilation of reciprocals and back (see dilate_blocks). */
-__kernel void reciprocal(const int n, __global const float *nz, __global const float *w,
-                         __global float *out)
+/* One work item per block k: per channel c the oriented box that holds the
+ * block's points w_q n_q, written as four float4 at box[4 * (c * K + k)]:
+ * the centre, then the axes a_1..a_3 with their half-extents in .w.  The
+ * last axis is the normal of the plane the points lie nearest to (cross
+ * product of two rows of their covariance, exact for a flat patch), so the
+ * box's support near that direction is tight to second order.  Any
+ * orthonormal frame bounds correctly; each half-extent is widened by
+ * slack * (the block's largest value) for float32 rounding.  A channel
+ * whose largest value is infinite gets an infinite box. */
+inline float3 unit3(float3 v, float3 fallback)
 {
-    const int i = get_global_id(0);
-    if (i >= n) return;
-    const float z = nz[i];
-    for (int c = 0; c < 3; ++c)
-        out[c * n + i] = z > 0.0f ? 1.0f / w[c * n + i] : 0.0f;
+    const float l2 = v.x * v.x + v.y * v.y + v.z * v.z;
+    return l2 > 1e-30f ? v * (1.0f / sqrt_f(l2)) : fallback;
+}
+
+__kernel void block_boxes(const int nblocks, const int n, const float slack, __global const int *count,
+                          __global const float *nx, __global const float *ny,
+                          __global const float *nz, __global const float *w, __global float4 *box)
+{
+    const int k = get_global_id(0);
+    if (k >= nblocks) return;
+    const int first = k * SLOTS, last = first + count[k];
+    const float inv = 1.0f / (float)(last - first);
+    for (int c = 0; c < 3; ++c) {
+        const __global float *wc = w + c * n;
+        __global float4 *out = box + 4 * (c * nblocks + k);
+        float e = 0.0f, mx = 0.0f, my = 0.0f, mz = 0.0f;
+        for (int q = first; q < last; ++q) {
+            const float x = wc[q];
+            e = x > e ? x : e;
+            mx += x * nx[q]; my += x * ny[q]; mz += x * nz[q];
+        }
+        if (!(e < INF_F)) {
+            out[0] = (float4)(0.0f);
+            out[1] = (float4)(1.0f, 0.0f, 0.0f, INF_F);
+            out[2] = (float4)(0.0f, 1.0f, 0.0f, INF_F);
+            out[3] = (float4)(0.0f, 0.0f, 1.0f, INF_F);
+            continue;
+        }
+        mx *= inv; my *= inv; mz *= inv;
+        float cxx = 0.0f, cxy = 0.0f, cxz = 0.0f, cyy = 0.0f, cyz = 0.0f, czz = 0.0f;
+        for (int q = first; q < last; ++q) {
+            const float x = wc[q];
+            const float dx = x * nx[q] - mx, dy = x * ny[q] - my, dz = x * nz[q] - mz;
+            cxx += dx * dx; cxy += dx * dy; cxz += dx * dz;
+            cyy += dy * dy; cyz += dy * dz; czz += dz * dz;
+        }
+        const float3 r0 = (float3)(cxx, cxy, cxz), r1 = (float3)(cxy, cyy, cyz), r2 = (float3)(cxz, cyz, czz);
+        const float3 x01 = cross(r0, r1), x02 = cross(r0, r2), x12 = cross(r1, r2);
+        const float l01 = CONE_DOT(x01, x01), l02 = CONE_DOT(x02, x02), l12 = CONE_DOT(x12, x12);
+        const float3 thin = l01 >= l02 && l01 >= l12 ? x01 : (l02 >= l12 ? x02 : x12);
+        const float3 a3 = unit3(thin, (float3)(0.0f, 0.0f, 1.0f));
+        const float n0 = CONE_DOT(r0, r0), n1 = CONE_DOT(r1, r1), n2 = CONE_DOT(r2, r2);
+        const float3 wide = n0 >= n1 && n0 >= n2 ? r0 : (n1 >= n2 ? r1 : r2);
+        const float3 other = (a3.x * a3.x < 0.5f) ? (float3)(1.0f, 0.0f, 0.0f) : (float3)(0.0f, 1.0f, 0.0f);
+        const float3 a1 = unit3(wide - CONE_DOT(wide, a3) * a3,
+                                unit3(other - CONE_DOT(other, a3) * a3, (float3)(0.0f, 1.0f, 0.0f)));
+        const float3 a2 = unit3(cross(a3, a1), (float3)(0.0f, 0.0f, 1.0f));
+        float lo1 = INF_F, hi1 = -INF_F, lo2 = INF_F, hi2 = -INF_F, lo3 = INF_F, hi3 = -INF_F;
+        for (int q = first; q < last; ++q) {
+            const float x = wc[q];
+            const float3 d = (float3)(x * nx[q] - mx, x * ny[q] - my, x * nz[q] - mz);
+            const float t1 = CONE_DOT(d, a1), t2 = CONE_DOT(d, a2), t3 = CONE_DOT(d, a3);
+            lo1 = t1 < lo1 ? t1 : lo1; hi1 = t1 > hi1 ? t1 : hi1;
+            lo2 = t2 < lo2 ? t2 : lo2; hi2 = t2 > hi2 ? t2 : hi2;
+            lo3 = t3 < lo3 ? t3 : lo3; hi3 = t3 > hi3 ? t3 : hi3;
+        }
+        const float pad = slack * e + 1e-30f;
+        const float3 centre = (float3)(mx, my, mz) + 0.5f * (lo1 + hi1) * a1 + 0.5f * (lo2 + hi2) * a2
+            + 0.5f * (lo3 + hi3) * a3;
+        out[0] = (float4)(centre, 0.0f);
+        out[1] = (float4)(a1, 0.5f * (hi1 - lo1) + pad);
+        out[2] = (float4)(a2, 0.5f * (hi2 - lo2) + pad);
+        out[3] = (float4)(a3, 0.5f * (hi3 - lo3) + pad);
+    }
 }

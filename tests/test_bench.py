@@ -12,10 +12,10 @@ from clmatcap.cli.main import main
 from clmatcap.conventions import Disk, disk_mask
 from clmatcap.io.images import read_matcap, srgb_encode
 from clmatcap.validation import bench
-from clmatcap.validation.bench import CLASSES, bench_table, generate, run_bench, write_case
+from clmatcap.validation.bench import ART, GENERATED, bench_table, generate, run_bench, write_case
 
 
-@pytest.mark.parametrize("name", CLASSES)
+@pytest.mark.parametrize("name", GENERATED)
 def test_generated_classes_are_matcaps_of_their_kind(name):
     size = 64
     rgb = generate(name, size)
@@ -79,9 +79,34 @@ def test_run_bench_medians_and_paper_ratios(ctx, monkeypatch):
             assert case["paper_over_ours"] == pytest.approx(2.0 / case["median_s"]["total"], rel=0.01)
         else:
             assert case["paper_s"] is None and case["paper_over_ours"] is None
+        if case["width"] == 48:
+            ratios = case["paper_over_stage"]
+            assert set(ratios) == set(bench.STAGES) and ratios["total"] == case["paper_over_ours"]
+            for stage, seconds in case["median_s"].items():
+                if seconds > 0:
+                    assert ratios[stage] == pytest.approx(2.0 / seconds, rel=0.01)
+        else:
+            assert case["paper_over_stage"] is None
     table = bench_table(result)
     assert result["device"] in table and "paper/ours" in table and "GeForce GTX 555" in table
-    assert table.count("smooth") == 2 and "x" in table.splitlines()[3]
+    lines = table.splitlines()
+    rows = [line for line in lines if line.lstrip().startswith(("48x48", "40x40"))]
+    assert len(rows) == 4 and sum("smooth" in row for row in rows) == 2
+    for row, case in zip(rows, result["cases"]):
+        cells = row.split()
+        assert cells[0] == f"{case['width']}x{case['height']}" and cells[1] == case["class"]
+        assert [float(c) for c in cells[2:9]] == pytest.approx(
+            [case["median_s"][s] for s in bench.STAGES], abs=6e-4
+        )
+        # paper/ours: the ratio at the paper's (pretended) size, a dash elsewhere
+        expected = f"{case['paper_over_ours']:.1f}x" if case["width"] == 48 else "-"
+        assert cells[-1] == expected
+    # at the paper's sizes a second row gives the paper's time over each stage
+    stage_rows = [line for line in lines if "paper/stage" in line]
+    assert len(stage_rows) == 2
+    ratios = result["cases"][0]["paper_over_stage"]
+    assert stage_rows[0].split()[-1] == f"{ratios['total']:.1f}x"
+    assert "required 6x" in table and "goal 10x" in table
 
 
 def test_bench_command(tmp_path):
@@ -101,3 +126,33 @@ def test_bench_command(tmp_path):
     assert result.exit_code == 2 and "unknown class shiny" in result.stderr
     result = runner.invoke(main, ["bench", "--sizes", "4OO"])
     assert result.exit_code == 2
+
+
+def test_rough_clay_is_smooth_and_weakly_glossy():
+    size = 96
+    rgb = generate("rough-clay", size)
+    mask = disk_mask(Disk.inscribed(size, size))
+    inside = rgb[mask]
+    # warm clay: red over green over blue on every lit pixel, and no sharp highlight anywhere
+    lit = inside[inside.sum(axis=1) > 0.05]
+    assert (lit[:, 0] > lit[:, 1]).all() and (lit[:, 1] > lit[:, 2]).all()
+    assert inside.max() < 0.9
+    steps = np.abs(np.diff(rgb, axis=0))[mask[1:, :] & mask[:-1, :]]
+    assert steps.max() < 0.05
+
+
+def test_real_art_classes_are_skipped_with_a_note_when_absent(ctx, tmp_path):
+    result = run_bench(ctx, sizes=[32], classes=["constant", ART[0]], repeats=1, warmup=0, art=tmp_path)
+    assert [c["class"] for c in result["cases"]] == ["constant"]
+    assert len(result["notes"]) == 1 and ART[0] in result["notes"][0] and str(tmp_path) in result["notes"][0]
+    assert f"note: skipped {ART[0]}" in bench_table(result)
+
+
+def test_real_art_classes_are_resampled(ctx, tmp_path, real_matcaps):
+    path = write_case("art:polyscope_jade", 48, tmp_path, art=real_matcaps)
+    matcap = read_matcap(path)
+    assert path.name == "polyscope_jade-48.png" and (matcap.width, matcap.height) == (48, 48)
+    assert matcap.rgb.max() > 0.1
+    result = run_bench(ctx, sizes=[40], classes=["art:imp_clay_muddy"], repeats=1, warmup=0, art=real_matcaps)
+    assert [(c["class"], c["width"]) for c in result["cases"]] == [("art:imp_clay_muddy", 40)]
+    assert result["notes"] == [] and "art:imp_clay_muddy" in bench_table(result)

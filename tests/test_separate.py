@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
+import pyopencl as cl
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from clmatcap.conventions import Disk, disk_normals
+from clmatcap.decompose import separate as sep
 from clmatcap.decompose.separate import disk_geometry, separate
+from clmatcap.opencl.device import get_program
 
 
 def numpy_opening(rgb: np.ndarray, disk: Disk) -> tuple[np.ndarray, np.ndarray]:
@@ -158,3 +163,143 @@ def test_geometry_layout_is_a_permutation_of_the_disk():
     gap = np.arccos(np.clip(np.einsum("ki,ki->k", geo.scone[:, :3], geo.hcone[hyper_of, :3]), -1, 1))
     assert (gap + geo.scone[:, 3] <= geo.hcone[hyper_of, 3] + 1e-5).all()
     assert geo.hstart[-1] == geo.nsupers and geo.sstart[-1] == geo.nblocks
+
+
+def _smooth_rgb(size: int) -> np.ndarray:
+    """A smooth glossy sphere: where the block bounds have least to work with."""
+    n, mask = disk_normals(Disk.inscribed(size, size))
+    diffuse = np.clip(n @ np.array([0.4, 0.5, 0.77]), 0, None)[..., None] * np.array([0.9, 0.6, 0.3])
+    spec = np.clip(n @ np.array([-0.3, 0.4, 0.87]), 0, None)[..., None] ** 6
+    return np.where(mask[..., None], diffuse + 0.3 * spec, 0.0).astype(np.float32)
+
+
+@pytest.mark.parametrize("size", [40, 77])
+def test_block_side_4_equals_reference(ctx, size):
+    """Another block side reaches the kernel as a build option and gives the same opening."""
+    disk = Disk.inscribed(size, size)
+    cases = opening_cases(size, seed=7)
+    cases["smooth"] = _smooth_rgb(size)
+    for name, rgb in cases.items():
+        fast = separate(ctx, rgb, disk, method="blocks", sources="all", block=4)
+        ref = separate(ctx, rgb, disk, method="reference", sources="all")
+        scale = max(1.0, float(rgb.max()))
+        assert np.abs(fast.low - ref.low).max() <= 1e-5 * scale, name
+        assert np.abs(fast.eroded - ref.eroded).max() <= 1e-5 * scale, name
+    geo = disk_geometry(disk, 4)
+    assert geo.slots == 16 and geo.count.max() <= 16
+
+
+def test_block_side_is_a_required_build_option(ctx):
+    """The kernel refuses to build without BLOCK, or with a side its lanes cannot hold."""
+    with pytest.raises(cl.RuntimeError):
+        get_program(ctx, "separate")
+    with pytest.raises(cl.RuntimeError):
+        get_program(ctx, "separate", BLOCK=6)
+    with pytest.raises(ValueError, match="block side"):
+        disk_geometry(Disk.inscribed(32, 32), 6)
+
+
+def test_chunked_candidate_lists_equal_reference(ctx, monkeypatch):
+    """With room for only a few lists at a time (many chunks, reruns with a longer list), still exact."""
+    monkeypatch.setattr(sep, "CANDIDATE_SLAB_BYTES", 4 * 200)
+    monkeypatch.setattr(sep, "INITIAL_CAP", 4)
+    monkeypatch.setattr(sep, "_local", threading.local())  # a fresh Morphology: no list lengths learnt
+    size = 72
+    disk = Disk.inscribed(size, size)
+    for name, rgb in {"smooth": _smooth_rgb(size), **opening_cases(size, seed=3)}.items():
+        fast = separate(ctx, rgb, disk, method="blocks", sources="all")
+        ref = separate(ctx, rgb, disk, method="reference", sources="all")
+        scale = max(1.0, float(rgb.max()))
+        assert np.abs(fast.low - ref.low).max() <= 1e-5 * scale, name
+        assert np.abs(fast.eroded - ref.eroded).max() <= 1e-5 * scale, name
+    # some lists outgrew the first room and their chunks ran again
+    assert max(sep._morphology(ctx)._cap_hint.values()) > 4
+
+
+def test_boxes_hold_their_blocks_points(ctx):
+    """Each block's box holds every point w_q n_q; on smooth shading it is thin along its last axis."""
+    size = 96
+    disk = Disk.inscribed(size, size)
+    geo = disk_geometry(disk)
+    rgb = _smooth_rgb(size)
+    rgb[40, 50] = np.inf  # a block with an infinite value gets an infinite box
+    w = geo.gather(rgb)
+    morph = sep._morphology(ctx)
+    boxes = np.empty((3, geo.nblocks, 4, 4), np.float32)
+    cl.enqueue_copy(morph.queue, boxes, morph._boxes(geo, morph._buffer(w)))
+    normals = geo.padded_normals.reshape(3, geo.nblocks, geo.slots)
+    valid = np.arange(geo.slots)[None, :] < geo.count[:, None]
+    thin = []
+    for c in range(3):
+        wc = w[c].reshape(geo.nblocks, geo.slots).astype(np.float64)
+        infinite = ~np.isfinite(wc).all(axis=1)
+        assert (boxes[c, infinite, 1:, 3] == np.inf).all()
+        box = boxes[c, ~infinite].astype(np.float64)
+        points = wc[~infinite][:, :, None] * normals[:, ~infinite].transpose(1, 2, 0)  # (k, slots, 3)
+        axes = box[:, 1:, :3]
+        np.testing.assert_allclose(
+            np.einsum("kij,klj->kil", axes, axes), np.broadcast_to(np.eye(3), axes.shape), atol=1e-6
+        )
+        offset = np.einsum("ksj,kij->ksi", points - box[:, None, 0, :3], axes)
+        inside = np.abs(offset) <= box[:, None, 1:, 3] * (1 + 1e-6) + 1e-7
+        assert inside[valid[~infinite]].all()
+        ok = valid[~infinite][..., None]
+        aabb = 0.5 * (np.where(ok, points, -np.inf).max(axis=1) - np.where(ok, points, np.inf).min(axis=1))
+        lit = wc[~infinite].max(axis=1) > 0.05
+        thin.append(box[lit, 3, 3] / np.maximum(aabb[lit].min(axis=1), 1e-12))
+    # the last axis is the normal of the sampled surface: far thinner than an axis-aligned box
+    assert np.median(np.concatenate(thin)) < 0.5
+
+
+def test_box_bound_prunes_smooth_shading(ctx):
+    """Of the source blocks the cone bounds keep for a smooth sphere, the box bound evaluates few."""
+    size = 400  # blocks must be small against the sphere for the second-order bound to tell
+    disk = Disk.inscribed(size, size)
+    separate(ctx, _smooth_rgb(size), disk, sources="all")
+    work = sep._morphology(ctx).last_work
+    nblocks = disk_geometry(disk).nblocks
+    # a few blocks round each winner are evaluated, of the ~17 per block the cones keep
+    assert 0 < work["evaluated"] < 0.5 * work["listed"]
+    assert work["evaluated"] * nblocks <= 10
+
+
+def test_big_disk_memory_grows_with_the_image(ctx, monkeypatch):
+    """Candidate lists live in one fixed slab: the device never holds more than it, whatever the size."""
+    seen = []
+    real_buffer = cl.Buffer
+
+    def counting_buffer(context, flags, size=0, hostbuf=None):
+        seen.append(size if hostbuf is None else hostbuf.nbytes)
+        return (
+            real_buffer(context, flags, size, hostbuf)
+            if hostbuf is not None
+            else real_buffer(context, flags, size)
+        )
+
+    monkeypatch.setattr(sep, "CANDIDATE_SLAB_BYTES", 1 << 16)
+    monkeypatch.setattr(sep.cl, "Buffer", counting_buffer)
+    size = 200
+    disk = Disk.inscribed(size, size)
+    geo = disk_geometry(disk)
+    separate(ctx, _smooth_rgb(size), disk, sources="all")
+    # the largest buffer is a per-pixel one (3 floats per padded slot), not a block-pair list
+    assert max(seen) <= max(4 * 3 * geo.nblocks * geo.slots, 1 << 16)
+
+
+@pytest.mark.parametrize("block", [4, 8])
+def test_robust_sources_blocks_equal_reference(ctx, block):
+    """The default (trusted sources: +inf where untrusted, filled specks) by blocks equals the reference."""
+    size = 90
+    disk = Disk.inscribed(size, size)
+    rgb = _smooth_rgb(size)
+    band = sep.rim_band_mask(disk, 2.0)
+    rgb[band] *= 0.3  # a dark anti-aliased rim, left out: +inf sources
+    rgb[30, 40] = rgb[31, 40] = 0.0  # dead pixels
+    rgb[60, 20:26] = 0.0  # a short dark line
+    fast = separate(ctx, rgb, disk, method="blocks", block=block, untrusted=band)
+    ref = separate(ctx, rgb, disk, method="reference", untrusted=band)
+    assert fast.specks > 0 and fast.sources == "trusted"
+    assert np.abs(fast.low - ref.low).max() <= 1e-5
+    finite = np.isfinite(ref.eroded)
+    assert np.array_equal(finite, np.isfinite(fast.eroded))
+    assert np.abs(fast.eroded[finite] - ref.eroded[finite]).max() <= 1e-5

@@ -1,0 +1,223 @@
+"""Block-major layout of a disk's pixels, with bounding cones, for the opening's branch and bound.
+
+The disk's pixels are grouped in ``BLOCK`` × ``BLOCK`` blocks, blocks in
+``SUPER`` × ``SUPER`` super-blocks and those in hyper-blocks; each group has a
+cone holding its normals (:func:`disk_geometry`).  Values travel in the
+padded layout (``slots`` per block, zeros in the padding), the one
+``kernels/separate.cl`` reads.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from clmatcap.conventions import Disk, disk_normals
+
+log = logging.getLogger(__name__)
+
+#: Side of the pixel blocks of the branch and bound; the kernel gets it as a
+#: build option (``-DBLOCK``) and holds a block's pixels as 16-wide vectors.
+BLOCK = 8
+BLOCK_SIDES = (4, 8)
+SUPER = 4  # blocks per super-block side
+# Super-blocks per hyper-block side: every query block scans all hyper-blocks,
+# then the super-blocks of those it cannot rule out, so the side grows with the
+# disk to keep both about the square root of the super-block count.
+HYPER_MIN = 4
+# Cone angles are widened by this much (radians) so float rounding in the
+# bounds can never prune a block that holds the true extremum.
+CONE_SLACK = 2e-3
+
+
+@dataclass(frozen=True)
+class DiskGeometry:
+    """Disk pixels in block-major order, with a bounding cone per block."""
+
+    block: int  # block side in pixels
+    shape: tuple[int, int]  # (H, W) of the image
+    rows: np.ndarray  # (m,) image row of each compact pixel
+    cols: np.ndarray  # (m,) image column
+    normals: np.ndarray  # (3, m) float32, structure of arrays
+    start: np.ndarray  # (K + 1,) int32: block k holds start[k]..start[k+1]-1
+    count: np.ndarray  # (K,) int32
+    slot: np.ndarray  # (m,) position of each pixel inside its block
+    cone: np.ndarray  # (K, 4) float32: centre xyz, angle
+    cone_cs: np.ndarray  # (K, 2) float32: cos, sin of the angle
+    sstart: np.ndarray  # (S + 1,) int32: super-block s holds blocks sstart[s]..sstart[s+1]-1
+    scone: np.ndarray  # (S, 4) float32
+    scone_cs: np.ndarray  # (S, 2) float32
+    hstart: np.ndarray  # (H + 1,) int32: hyper-block h holds super-blocks hstart[h]..hstart[h+1]-1
+    hcone: np.ndarray  # (H, 4) float32
+    hcone_cs: np.ndarray  # (H, 2) float32
+
+    @property
+    def slots(self) -> int:
+        """Pixels per block in the padded layout."""
+        return self.block * self.block
+
+    @property
+    def nhypers(self) -> int:
+        return self.hstart.size - 1
+
+    @property
+    def nsupers(self) -> int:
+        return self.sstart.size - 1
+
+    @functools.cached_property
+    def padded_index(self) -> np.ndarray:
+        """Where each compact pixel sits in the layout padded to ``slots`` per block."""
+        return (np.repeat(np.arange(self.nblocks), self.count) * self.slots + self.slot).astype(np.int64)
+
+    @functools.cached_property
+    def padded_normals(self) -> np.ndarray:
+        """(3, K·slots) float32 normals in the padded layout, zeros in the padding."""
+        return self.padded(self.normals)
+
+    def padded(self, compact: np.ndarray) -> np.ndarray:
+        """(3, m) compact values to (3, K·slots), zeros in the padding."""
+        out = np.zeros((compact.shape[0], self.nblocks * self.slots), dtype=np.float32)
+        out[:, self.padded_index] = compact
+        return out
+
+    def compact(self, padded: np.ndarray) -> np.ndarray:
+        """(3, K·slots) padded values back to (3, m)."""
+        return np.ascontiguousarray(padded[:, self.padded_index])
+
+    @functools.cached_property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool: the disk pixels."""
+        mask = np.zeros(self.shape, dtype=bool)
+        mask[self.rows, self.cols] = True
+        return mask
+
+    @functools.cached_property
+    def _flat(self) -> np.ndarray:
+        return self.rows.astype(np.int64) * self.shape[1] + self.cols
+
+    def gather(self, image: np.ndarray) -> np.ndarray:
+        """(H, W, 3) image to its disk pixels in the padded layout (3, K·slots)."""
+        out = np.zeros((3, self.nblocks * self.slots), dtype=np.float32)
+        flat = image.reshape(-1, 3)
+        for c in range(3):
+            out[c, self.padded_index] = flat[self._flat, c]
+        return out
+
+    def scatter(self, padded: np.ndarray) -> np.ndarray:
+        """(3, K·slots) padded values to an (H, W, 3) float32 image, zero off the disk."""
+        out = np.zeros((*self.shape, 3), dtype=np.float32)
+        flat = out.reshape(-1, 3)
+        for c in range(3):
+            flat[self._flat, c] = padded[c, self.padded_index]
+        return out
+
+    @property
+    def m(self) -> int:
+        return self.rows.size
+
+    @property
+    def nblocks(self) -> int:
+        return self.count.size
+
+
+def _cones(normals: np.ndarray, first: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half-angle (widened by CONE_SLACK) of consecutive groups of unit normals (3, m)."""
+    mean = np.add.reduceat(normals, first, axis=1)
+    centre = mean / np.linalg.norm(mean, axis=0, keepdims=True)
+    cosines = np.einsum("im,im->m", np.repeat(centre, count, axis=1), normals)
+    angle = np.arccos(np.clip(np.minimum.reduceat(cosines, first), -1.0, 1.0))
+    return centre, np.minimum(angle + CONE_SLACK, np.pi)
+
+
+def _runs(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and length of each run of equal consecutive ids."""
+    first = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    return first, np.diff(np.append(first, ids.size))
+
+
+def _group_cones(centre, angle, weight, first, count):
+    """Cones holding consecutive groups of cones (centres (3, k), angles, weights)."""
+    mean = np.add.reduceat(centre * weight, first, axis=1)
+    g_centre = mean / np.linalg.norm(mean, axis=0, keepdims=True)
+    spread = np.arccos(np.clip(np.einsum("im,im->m", np.repeat(g_centre, count, axis=1), centre), -1, 1))
+    # No clipping below π: a group spanning more than a hemisphere of normals
+    # (a small disk's hyper-block) must keep a cone that holds it.
+    return g_centre, np.minimum(np.maximum.reduceat(spread + angle, first), np.pi)
+
+
+def _cone_arrays(centre: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    cone = np.concatenate([centre.T, angle[:, None]], axis=1).astype(np.float32)
+    cone_cs = np.stack([np.cos(angle), np.sin(angle)], axis=1).astype(np.float32)
+    return cone, cone_cs
+
+
+def hyper_side(columns: int, rows: int) -> int:
+    """Super-blocks per hyper-block side for columns × rows super-blocks: about count^¼, ≥ HYPER_MIN."""
+    return max(HYPER_MIN, int(round((columns * rows) ** 0.25)))
+
+
+@functools.lru_cache(maxsize=2)  # a 4096² layout holds about 0.7 GB
+def disk_geometry(disk: Disk, block: int = BLOCK) -> DiskGeometry:
+    """Block-major layout of a disk's pixels with block and super-block cones.
+
+    Cached: it depends on the disk only, so a library of same-size MatCaps
+    computes it once.
+    """
+    if block not in BLOCK_SIDES:
+        raise ValueError(f"block side must be one of {BLOCK_SIDES}, got {block}")
+    normals, mask = disk_normals(disk)  # cached: the other stages ask for them too
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        raise ValueError(f"disk {disk} holds no pixel")
+    bx = (cols - cols.min()) // block
+    by = (rows - rows.min()) // block
+    block_id = by * (bx.max() + 1) + bx
+    sx, sy = bx // SUPER, by // SUPER
+    super_id = sy * (sx.max() + 1) + sx
+    hyper = hyper_side(int(sx.max()) + 1, int(sy.max()) + 1)
+    hx, hy = sx // hyper, sy // hyper
+    hyper_id = hy * (hx.max() + 1) + hx
+    order = np.lexsort((cols, rows, block_id, super_id, hyper_id))
+    rows, cols, block_id, super_id, hyper_id = (a[order] for a in (rows, cols, block_id, super_id, hyper_id))
+    first, count = _runs(block_id)
+    start = np.append(first, rows.size).astype(np.int32)
+    slot = (np.arange(rows.size) - np.repeat(first, count)).astype(np.int32)
+    n = normals[rows, cols].T.astype(np.float64)  # (3, m)
+    centre, angle = _cones(n, first, count)
+    cone, cone_cs = _cone_arrays(centre, angle)
+    # Super-blocks group consecutive blocks, hyper-blocks consecutive super-blocks.
+    sfirst, scount = _runs(super_id[first])
+    s_centre, s_angle = _group_cones(centre, angle, count, sfirst, scount)
+    scone, scone_cs = _cone_arrays(s_centre, s_angle)
+    hfirst, hcount = _runs(hyper_id[first][sfirst])
+    h_centre, h_angle = _group_cones(s_centre, s_angle, np.add.reduceat(count, sfirst), hfirst, hcount)
+    hcone, hcone_cs = _cone_arrays(h_centre, h_angle)
+    log.debug(
+        "disk geometry: %d pixels, %d blocks of %d², %d super-blocks, %d hyper-blocks",
+        rows.size,
+        count.size,
+        block,
+        sfirst.size,
+        hfirst.size,
+    )
+    return DiskGeometry(
+        block=block,
+        shape=(disk.height, disk.width),
+        rows=rows.astype(np.int32),
+        cols=cols.astype(np.int32),
+        normals=np.ascontiguousarray(n, dtype=np.float32),
+        start=start,
+        count=count.astype(np.int32),
+        slot=slot,
+        cone=cone,
+        cone_cs=cone_cs,
+        sstart=np.append(sfirst, count.size).astype(np.int32),
+        scone=scone,
+        scone_cs=scone_cs,
+        hstart=np.append(hfirst, sfirst.size).astype(np.int32),
+        hcone=hcone,
+        hcone_cs=hcone_cs,
+    )
