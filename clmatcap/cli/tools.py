@@ -27,8 +27,15 @@ def _context(click_ctx):
 @click.option(
     "--classes",
     default=None,
-    help="Generated MatCap classes, comma-separated (default: all of "
-    "sharp-noisy-8-bit, smooth, pure-diffuse, constant).",
+    help="MatCap classes, comma-separated (default: all generated classes, sharp-noisy-8-bit, smooth, "
+    "rough-clay, pure-diffuse, constant, and the art: classes found in the real-art folder).",
+)
+@click.option(
+    "--art",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="Folder of the real-art MatCaps (default: ../shared/matcaps beside the repository, or "
+    "$CLMATCAP_ART); art: classes whose file is absent are skipped with a note.",
 )
 @click.option(
     "--repeats",
@@ -46,7 +53,7 @@ def _context(click_ctx):
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON instead of the table.")
 @click.pass_context
-def bench(click_ctx, files, sizes, classes, repeats, opening, as_json):
+def bench(click_ctx, files, sizes, classes, art, repeats, opening, as_json):
     """Time the whole decomposition against the paper's figures.
 
     Converts generated MatCaps (400² and 800² by default, of every class) or
@@ -79,6 +86,7 @@ def bench(click_ctx, files, sizes, classes, repeats, opening, as_json):
         classes=class_list,
         repeats=repeats,
         settings=Settings(opening=opening),
+        art=art,
     )
     click.echo(json.dumps(result, indent=2) if as_json else bench_table(result))
 
