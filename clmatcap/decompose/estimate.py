@@ -78,6 +78,8 @@ Reading ν in a box (replaces "the minimum over the ROI pixels" of §3.3)
     for every K from 2 to 16, since it cannot tell the fading ends of a
     feature, and it needs the code lattice to be known.
 
+One module for the estimate and its box rule (about 560 lines, a sixth of
+them this docstring): the rule and the code that applies it are read together.
 """
 
 from __future__ import annotations
@@ -121,8 +123,12 @@ AUTO_SCALE_RATIO = 8.0
 NU_FALLBACK = (WINDOW_MAX / 3.0) ** 2
 
 
-def base_color(image: np.ndarray, disk: Disk) -> tuple[tuple[float, float, float], tuple[int, int] | None]:
+def base_color(
+    image: np.ndarray, disk: Disk, *, lum: np.ndarray | None = None
+) -> tuple[tuple[float, float, float], tuple[int, int] | None]:
     """α0 (§3.2): the linear RGB colour at the in-disk pixel of maximum luminance.
+
+    ``lum`` is the luminance to rank the pixels by, ``luminance(image)`` by default.
 
     Returns
     -------
@@ -132,7 +138,7 @@ def base_color(image: np.ndarray, disk: Disk) -> tuple[tuple[float, float, float
         Where it was read; ``None`` for a black component.
     """
     mask = disk_mask(disk)
-    lum = np.where(mask, luminance(image), -np.inf)
+    lum = np.where(mask, luminance(image) if lum is None else lum, -np.inf)
     flat = int(np.argmax(lum))
     j, i = divmod(flat, disk.width)
     if not lum[j, i] > 0.0:
@@ -351,7 +357,8 @@ def _checked_component(image, disk: Disk, signal: str, saturated) -> np.ndarray:
         )
     image = np.asarray(image, dtype=np.float32)
     mask = disk_mask(disk)
-    if not np.all(np.isfinite(image[mask])):
+    # channel by channel, without copying the disk's pixels out
+    if any((mask & ~np.isfinite(image[..., c])).any() for c in range(3)):
         raise ValueError("component has non-finite values inside the disk")
     if saturated is not None and np.shape(saturated) != mask.shape:
         raise ValueError(f"saturated mask of shape {np.shape(saturated)} does not match {mask.shape}")
@@ -442,6 +449,7 @@ def estimate_component(
     rois=None,
     signal: str = "auto",
     saturated: np.ndarray | None = None,
+    lum: np.ndarray | None = None,
 ) -> ComponentEstimate:
     """Estimate the filter parameters α0, ν, µ of one MatCap component (paper §3).
 
@@ -460,14 +468,19 @@ def estimate_component(
     saturated : numpy.ndarray, optional
         (H, W) bool mask of clamped input pixels for the automatic ROIs; by
         default the LDR clamp level is looked for in ``image`` itself.
+    lum : numpy.ndarray, optional
+        ``luminance(image)``, when the caller has it already; used only for
+        a float32 ``image`` (otherwise it is taken again on the float32 copy).
 
     Returns
     -------
     ComponentEstimate
     """
+    given = np.asarray(image).dtype == np.float32 and lum is not None and np.shape(lum) == np.shape(image)[:2]
     image = _checked_component(image, disk, signal, saturated)
+    lum = np.asarray(lum, dtype=np.float32) if given else luminance(image).astype(np.float32)
     warnings: list[str] = []
-    color, _ = base_color(image, disk)
+    color, _ = base_color(image, disk, lum=lum)
     auto = rois is None
     boxes = None if auto else _check_rois(rois, disk)
     floor = analysis_floor(disk)
@@ -476,7 +489,6 @@ def estimate_component(
         log.info("component is black everywhere: base colour 0 and ν = %.3f", NU_FALLBACK)
         return _fallback(color, signal, boxes, auto, warnings, floor)
 
-    lum = luminance(image).astype(np.float32)
     cands: list[RoiCandidate] = []
     if auto:
         cands, boxes = _automatic_boxes(image, lum, disk, saturated, warnings)

@@ -63,7 +63,7 @@ the front half (guard-band corners whose direction lies in the blind spot, and
 lookups that missed the disk's rim) take the bilinear sample of the inpainted
 back half at their direction, so the map is seamless across the halves.
 
-One module for the fill (about 670 lines): the Poisson solve, its guidance and
+One module for the fill (about 720 lines): the Poisson solve, its guidance and
 the closed form for large discs share their boundary tables and caches.
 """
 
@@ -469,6 +469,14 @@ def radial_guidance(
     return gx, gy, initial
 
 
+@functools.lru_cache(maxsize=8)
+def _profile_table(modes: int, n_r: int) -> np.ndarray:
+    """:func:`_mode_profiles` of harmonics 0..modes-1 on ``n_r`` radii from 0 to 1, kept (read-only)."""
+    table = _mode_profiles(np.arange(modes), np.linspace(0.0, 1.0, n_r))
+    table.flags.writeable = False
+    return table
+
+
 def _mode_profiles(k: np.ndarray, x: np.ndarray) -> np.ndarray:
     """P_k(x): how the angular harmonic k of the boundary colours decays toward the centre.
 
@@ -484,12 +492,33 @@ def _mode_profiles(k: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.where(k == 0, 1.0, np.where(k == 2, two, general))
 
 
-@functools.lru_cache(maxsize=8)
-def _disc_sampler(key: tuple, x: bytes, y: bytes, bins: int, radius: float):
+_samplers: OrderedDict = OrderedDict()
+_SAMPLERS = 8
+
+
+def _disc_sampler(key: tuple, x: np.ndarray, y: np.ndarray, bins: int, radius: float):
     """Where each point falls on the polar grid: it depends on the blind spot's shape only
-    (S, µ and the disk), so a library of same-size MatCaps computes it once."""
-    x = np.frombuffer(x)
-    y = np.frombuffer(y)
+    (S, µ and the disk), so a library of same-size MatCaps computes it once.
+
+    ``key`` names the points (x, y); it and the grid's size key the cache, so
+    the points themselves are neither copied nor hashed on a hit.
+    """
+    entry = (key, bins, radius)
+    with _cache_lock:
+        hit = _samplers.get(entry)
+        if hit is not None:
+            _samplers.move_to_end(entry)
+            return hit
+    made = _make_sampler(x, y, bins, radius)
+    with _cache_lock:
+        _samplers[entry] = made
+        while len(_samplers) > _SAMPLERS:
+            _samplers.popitem(last=False)
+    return made
+
+
+def _make_sampler(x: np.ndarray, y: np.ndarray, bins: int, radius: float):
+    """:func:`_disc_sampler` uncached: the polar grid's size and the (points × grid) tap matrix."""
     angles = scipy.fft.next_fast_len(bins)  # the polar grid may be finer than the table
     n_r = max(2, int(np.ceil(radius)) + 2)
     rho = np.clip(np.hypot(x, y) / radius, 0.0, 1.0) * (n_r - 1)
@@ -502,7 +531,18 @@ def _disc_sampler(key: tuple, x: bytes, y: bytes, bins: int, radius: float):
     weights = ((1 - ar) * (1 - au), (1 - ar) * au, ar * (1 - au), ar * au)
     base = r0 * (angles + 1) + u0
     taps = (base, base + 1, base + angles + 1, base + angles + 2)
-    return angles, n_r, taps, weights
+    # The four bilinear taps as a sparse (points × grid) matrix: one product gathers and weighs
+    # them, in the same order and precision as summing the taps one by one.
+    count = x.size
+    matrix = sp.csr_matrix(
+        (
+            np.concatenate(weights, axis=1).reshape(-1),
+            np.stack(taps, axis=1).reshape(-1),
+            np.arange(0, 4 * count + 1, 4),
+        ),
+        shape=(count, n_r * (angles + 1)),
+    )
+    return angles, n_r, matrix
 
 
 def disc_fill(
@@ -527,24 +567,20 @@ def disc_fill(
     y = np.ascontiguousarray(y, dtype=np.float64)
     if key is None:
         key = (hashlib.sha1(x.tobytes() + y.tobytes()).hexdigest(),)
-    angles, n_r, taps, weights = _disc_sampler((key, x.size), x.tobytes(), y.tobytes(), bins, float(radius))
+    angles, n_r, sampler = _disc_sampler((key, x.size), x, y, bins, float(radius))
     modes = scipy.fft.rfft(table.table[:, :channels], axis=0) / bins  # (bins//2 + 1, C)
-    profiles = _mode_profiles(np.arange(modes.shape[0]), np.linspace(0.0, 1.0, n_r))
+    profiles = _profile_table(modes.shape[0], n_r)
     polar = scipy.fft.irfft(profiles[:, :, None] * modes[None], n=angles, axis=1) * angles
     polar = np.concatenate([polar, polar[:, :1]], axis=1).astype(np.float32)  # periodic in angle
-    flat = polar.reshape(-1, channels)
-    out = weights[0] * flat[taps[0]]
-    for w, tap in zip(weights[1:], taps[1:]):
-        out += w * flat[tap]
-    return out
+    return sampler @ polar.reshape(-1, channels)
 
 
-def _is_large_disc(unknown: np.ndarray, centre: tuple[float, float]) -> bool:
-    """A blind spot big enough to be worth the closed form, and shaped like the disc it assumes."""
-    count = int(unknown.sum())
+def _is_large_disc(uj: np.ndarray, ui: np.ndarray, centre: tuple[float, float]) -> bool:
+    """A blind spot (its texels' rows ``uj`` and columns ``ui``) big enough to be worth the closed
+    form, and shaped like the disc it assumes."""
+    count = int(uj.size)
     if count < DISC_MIN_TEXELS:
         return False
-    uj, ui = np.nonzero(unknown)
     reach = np.hypot(ui + 0.5 - centre[0], centre[1] - (uj + 0.5)).max()
     return count >= DISC_MIN_FILL * np.pi * reach**2
 
@@ -633,33 +669,39 @@ def inpaint_blind_spot(
             f"inpaint_blind_spot: want a ({size}, {2 * size}, 3) map and a "
             f"({size}, {2 * size}) mask, got {pmap.shape} and {known.shape}"
         )
-    if (known & ~np.isfinite(pmap).all(axis=-1)).any():
+    # per channel: a reduction over the last axis of 3 is ten times slower
+    finite = np.isfinite(pmap[..., 0]) & np.isfinite(pmap[..., 1]) & np.isfinite(pmap[..., 2])
+    if (known & ~finite).any():
         raise ValueError("inpaint_blind_spot: non-finite values on known texels")
     back_unknown = ~known[:, size:]
     if back_unknown.all():
         pmap, known = _reach_the_back(pmap, known, size)
         back_unknown = ~known[:, size:]
-    result = np.where(known[..., None], pmap, 0).astype(np.float32)
+    result = np.array(pmap, dtype=np.float32)
+    np.copyto(result, 0.0, where=~known[..., None])
     if back_unknown.any():
         # Solve in the box of the blind spot and its ring; -z is the back half's centre.
         ys, xs = _crop(back_unknown)
         unknown = back_unknown[ys, xs]
         box = result[ys, size + xs.start : size + xs.stop]  # a view into result
-        back = box.astype(np.float64)
         centre = (size / 2.0 - xs.start, size / 2.0 - ys.start)
+        uj, ui = np.nonzero(unknown)
         if method == "auto":
-            method = "disc" if _is_large_disc(unknown, centre) else "poisson"
+            method = "disc" if _is_large_disc(uj, ui, centre) else "poisson"
         if method == "disc":
-            boundary, col, row, table = _boundary_table(back, unknown, centre)
+            # The closed form reads the boundary texels only: no float64 copy of the box.
+            ring_mask, col, row, table = _boundary_table(box, unknown, centre)
             radius = float(np.median(table.table[:, 3]))
-            uj, ui = np.nonzero(unknown)
             values = disc_fill(table, radius, col[ui], row[uj], 3, key=_mask_key(unknown) + (centre,))
         elif method == "poisson":
+            back = box.astype(np.float64)
             gx, gy, initial = radial_guidance(back, unknown, centre=centre)
             values = poisson_fill(back, unknown, gx, gy, initial=initial, tol=tol)[unknown]
+            ring_mask = ~unknown & ndi.binary_dilation(unknown)
         else:
             raise ValueError(f"inpaint method must be auto, disc or poisson, got {method!r}")
-        ring = back[~unknown & ndi.binary_dilation(unknown)]
+        # The ring's values are float32 texels, so clipping in float32 clips exactly as in float64.
+        ring = box[ring_mask]
         box[unknown] = np.clip(values, ring.min(axis=0), ring.max(axis=0))
     front_unknown = ~known[:, :size]
     if front_unknown.any():

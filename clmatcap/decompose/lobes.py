@@ -49,7 +49,7 @@ Fit
     parameter.  Each NNLS starts from the last one's set of non-zero
     amplitudes, which the KKT test usually confirms at once.
 
-    One module for the model, its Jacobian and the search (about 680
+    One module for the model, its Jacobian and the search (about 730
     lines): they are read together.
 
 Samples
@@ -145,13 +145,22 @@ def _gaussians(warped: tuple[np.ndarray, float], lights: np.ndarray) -> np.ndarr
     return np.exp(-ang * ang / (2.0 * var))
 
 
+def _eroded(mask: np.ndarray) -> np.ndarray:
+    """``ndimage.binary_erosion(mask)`` (the 4-neighbour cross, the outside false), by slicing."""
+    out = np.zeros_like(mask, dtype=bool)
+    if mask.shape[0] > 2 and mask.shape[1] > 2:
+        m = mask.astype(bool, copy=False)
+        out[1:-1, 1:-1] = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
+    return out
+
+
 def noise_sigma(lum: np.ndarray, mask: np.ndarray) -> float:
     """Robust noise level: 1.4826 MAD of the residual to the 3×3 mean (inside the mask)."""
     filled = np.where(mask, lum, 0.0)
     weight = ndimage.uniform_filter(mask.astype(np.float64), 3)
-    mean = ndimage.uniform_filter(filled, 3) / np.maximum(weight, 1e-9)
-    inner = ndimage.binary_erosion(mask, iterations=1)
-    res = (lum - mean)[inner]
+    inner = _eroded(mask)
+    # the residual is read on the eroded mask only: divide and subtract there alone
+    res = lum[inner] - ndimage.uniform_filter(filled, 3)[inner] / np.maximum(weight[inner], 1e-9)
     if res.size < 16:
         return 0.0
     return float(1.4826 * np.median(np.abs(res - np.median(res))))
@@ -177,18 +186,28 @@ def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     that far from one of those (cheap, separable filters) can qualify; the
     exact median is taken for those alone.
     """
-    scale = max(sigma, 1e-3 * float(np.max(np.abs(lum[mask])) if mask.any() else 1.0))
+    peak = float(np.max(np.abs(lum), where=mask, initial=0.0)) if mask.any() else 1.0
+    scale = max(sigma, 1e-3 * peak)
     limit = OUTLIER_NOISE * scale
-    values = np.where(mask, lum, np.nan).astype(np.float64)
     low = ndimage.minimum_filter(np.where(mask, lum, np.inf), size=3, mode="nearest")
     high = ndimage.maximum_filter(np.where(mask, lum, -np.inf), size=3, mode="nearest")
     rows, cols = np.nonzero(mask & ((lum - low > limit) | (high - lum > limit)))
     out = np.zeros(mask.shape, bool)
     if rows.size == 0:
         return out
-    padded = np.pad(values, 1, constant_values=np.nan)
-    window = np.stack([padded[rows + dy, cols + dx] for dy in range(3) for dx in range(3)], axis=1)
-    median = np.nanmedian(window, axis=1)
+    # The 3×3 windows of the candidates only, pixels outside the mask (or NaN) sorted last (as +inf),
+    # and the median of the rest as numpy's nanmedian takes it: the mean of the two middle
+    # values (twice the one for an odd count), at a tenth of its cost.
+    padded, inside = np.pad(lum, 1), np.pad(mask, 1)
+    taps = [(rows + dy, cols + dx) for dy in range(3) for dx in range(3)]
+    window = np.stack([padded[t] for t in taps], axis=1).astype(np.float64)
+    usable = np.stack([inside[t] for t in taps], axis=1) & ~np.isnan(window)
+    window = np.sort(np.where(usable, window, np.inf), axis=1)
+    counts = np.count_nonzero(usable, axis=1)
+    high = counts // 2
+    low = np.where(counts % 2 == 1, high, high - 1)
+    pick = np.arange(rows.size)
+    median = (window[pick, low] + window[pick, high]) / 2.0
     far = np.abs(lum[rows, cols] - median) > limit
     out[rows[far], cols[far]] = True
     return out
@@ -207,9 +226,24 @@ def _peaks(
     top = float(np.max(sm)) if np.isfinite(sm).any() else 0.0
     if not top > 0.0:
         return []
+    if count == 1:
+        # The brightest pixel is a maximum of its window: when it alone holds the top value,
+        # it is the answer, without the window filter.
+        at_top = np.flatnonzero(sm == top)
+        if at_top.size == 1:
+            r, c = divmod(int(at_top[0]), sm.shape[1])
+            return [(r, c)]
     size = max(5, int(round(0.08 * disk.r)) | 1)
-    is_max = (sm == ndimage.maximum_filter(sm, size=size)) & (sm >= PEAK_FRACTION * top)
-    rows, cols = np.nonzero(is_max)
+    bright = sm >= PEAK_FRACTION * top
+    # Only bright pixels can be peaks, and their windows lie within half a window of them:
+    # the maximum filter runs on that box alone (where it meets the image's edge, so does the box).
+    ys, xs = np.flatnonzero(bright.any(axis=1)), np.flatnonzero(bright.any(axis=0))
+    half = size // 2
+    r0, c0 = max(int(ys[0]) - half, 0), max(int(xs[0]) - half, 0)
+    box = (slice(r0, int(ys[-1]) + half + 1), slice(c0, int(xs[-1]) + half + 1))
+    crop = sm[box]
+    rows, cols = np.nonzero((crop == ndimage.maximum_filter(crop, size=size)) & bright[box])
+    rows, cols = rows + r0, cols + c0
     order = np.argsort(-sm[rows, cols])
     picked: list[tuple[int, int]] = []
     sep2 = (0.1 * disk.r) ** 2

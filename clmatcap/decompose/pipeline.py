@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -63,7 +64,7 @@ from clmatcap.decompose.separate import (
 )
 from clmatcap.decompose.signatures import SIGNALS
 from clmatcap.format.sidecar import new_sidecar, write_set
-from clmatcap.io.images import MatCap, read_matcap, srgb_encode, write_exr, write_image
+from clmatcap.io.images import MatCap, read_matcap, srgb_encode, write_exr
 from clmatcap.opencl.device import device_name
 from clmatcap.settings import Settings
 
@@ -76,6 +77,13 @@ Box = tuple[int, int, int, int]
 # widens a lobe by (σ/r)² rad², which the estimate takes off again.
 JPEG_SIGMA_PX = 0.7
 
+#: Maps of more texels than this (2·S², i.e. S > 2048) are made one component after
+#: the other instead of side by side: each component's unwarp and blind-spot fill
+#: needs several times its map's size at once, and a 4096² MatCap's two together
+#: would pass 4 GB.  Smaller maps gain the second core.  The two maps' EXRs are
+#: written one after the other above the same size.
+SERIAL_MAP_TEXELS = 2 * 2048 * 2048
+
 
 @dataclass
 class Component:
@@ -85,11 +93,16 @@ class Component:
     origin: str  # "opening" or "layer"
     image: np.ndarray  # (H, W, 3) MatCap space, linear
     estimate: ComponentEstimate
-    balanced: np.ndarray  # image / α0
     pmap: np.ndarray  # (S, 2S, 3) white-balanced dual paraboloid map
     known: np.ndarray  # (S, 2S) texels seen by the MatCap (False: blind spot)
     quality: Verdict = field(default_factory=Verdict)
     fit: LobeFit | None = None  # the forward-model fit that gave ν, if one did
+
+    @property
+    def balanced(self) -> np.ndarray:
+        """``image / α0``, what the map was unwarped from: made on each access, so a decomposition
+        holds no full-size copy of it (a 4096² component is 200 MB)."""
+        return _white_balance(self.image, self.estimate.base_color)
 
 
 @dataclass
@@ -156,6 +169,18 @@ class Decomposition:
         return data
 
 
+def _disk_peak(image: np.ndarray, disk: Disk) -> np.ndarray:
+    """Each channel's maximum over the disk, channel by channel (ten times faster than a reduction
+    over the pixels copied out), with no copy of the pixels."""
+    if not image.size:
+        return np.zeros(3)
+    mask = disk_mask(disk)
+    if not mask.any():
+        return image[mask].max(axis=0)  # no disk pixel: the same error as indexing would give
+    peaks = [np.max(image[..., c], where=mask, initial=-np.inf) for c in range(image.shape[-1])]
+    return np.array(peaks, dtype=image.dtype)
+
+
 def _fill_dark_channels(estimate: ComponentEstimate, image: np.ndarray, disk: Disk) -> ComponentEstimate:
     """A channel that is 0 at the brightest pixel but not elsewhere takes its own maximum as α0.
 
@@ -164,7 +189,7 @@ def _fill_dark_channels(estimate: ComponentEstimate, image: np.ndarray, disk: Di
     dividing by it would lose the blue entirely.
     """
     alpha0 = np.asarray(estimate.base_color, dtype=np.float64)
-    peak = image[disk_mask(disk)].max(axis=0) if image.size else np.zeros(3)
+    peak = _disk_peak(image, disk)
     dark = (alpha0 <= 1e-6 * max(float(peak.max()), 1e-30)) & (peak > 0)
     if not dark.any():
         return estimate
@@ -180,7 +205,10 @@ def _white_balance(image: np.ndarray, base_color) -> np.ndarray:
     """R* = R / α0 per channel (§4.2); a channel with α0 = 0 holds nothing and stays 0."""
     alpha0 = np.asarray(base_color, dtype=np.float32)
     safe = np.where(alpha0 > 0, alpha0, 1.0).astype(np.float32)
-    return np.where(alpha0 > 0, image / safe, 0.0).astype(np.float32)
+    # In place on the one quotient: no full-size temporaries beyond the result.
+    out = np.divide(image, safe)
+    out[..., ~(alpha0 > 0)] = 0.0
+    return out.astype(np.float32, copy=False)
 
 
 def matcap_from_array(
@@ -222,32 +250,46 @@ class Trust:
     specks: int = 0  # dark specks the opening filled
 
 
-def trust_map(rgb: np.ndarray, disk: Disk, untrusted: np.ndarray | None) -> Trust:
+def trust_map(
+    rgb: np.ndarray, disk: Disk, untrusted: np.ndarray | None, *, lum: np.ndarray | None = None
+) -> Trust:
     """The pixels the estimation may use: the disk less its outer band (at least ``RIM_BAND_PX``,
-    and every untrusted rim pixel), clamped pixels and specks."""
+    and every untrusted rim pixel), clamped pixels and specks.
+
+    ``lum`` is ``luminance(rgb)`` when the caller has it already.
+    """
     mask = disk_mask(disk)
     band = rim_band_mask(disk, RIM_BAND_PX)
     if untrusted is not None:
         band = band | untrusted
     saturated = saturation_mask(rgb, disk)
-    lum = luminance(rgb)
+    lum = luminance(rgb) if lum is None else lum
     inner = mask & ~band
     noise = noise_sigma(lum, inner)
     outliers = outlier_mask(lum, inner, noise)
     return Trust(inner & ~saturated & ~outliers, band, saturated, outliers, noise, untrusted)
 
 
-def _base_color(image: np.ndarray, disk: Disk, trusted: np.ndarray) -> tuple[float, float, float]:
-    """α0 (§3.2) read over trusted pixels only: a hot pixel or a bright rim must not set it."""
-    source = np.where(trusted[..., None], image, 0.0) if trusted.any() else image
-    return base_color(source, disk)[0]
+def _base_color(
+    image: np.ndarray, disk: Disk, trusted: np.ndarray, lum: np.ndarray
+) -> tuple[float, float, float]:
+    """α0 (§3.2) read over trusted pixels only: a hot pixel or a bright rim must not set it.
+
+    ``lum`` is ``luminance(image)``: the luminance of the trusted pixels, 0 elsewhere, is that of
+    the image with its untrusted pixels set to 0.
+    """
+    if not trusted.any():
+        return base_color(image, disk, lum=lum)[0]
+    return base_color(image, disk, lum=np.where(trusted, lum, np.float32(0.0)).astype(lum.dtype))[0]
 
 
 def _fit_component_lobes(
-    lum: np.ndarray, disk: Disk, trust: Trust, images: dict, origin: str, nu_high_start: float
+    lum: np.ndarray, disk: Disk, trust: Trust, seeds: dict, origin: str, nu_high_start: float
 ) -> dict[str, LobeFit]:
-    """The forward-model fit (:mod:`clmatcap.decompose.lobes`) that gives each component's ν, {name: fit}."""
-    seeds = {name: luminance(img) for name, img in images.items()}
+    """The forward-model fit (:mod:`clmatcap.decompose.lobes`) that gives each component's ν, {name: fit}.
+
+    ``seeds`` holds each component's luminance.
+    """
     if origin == "opening":
         fit = fit_lobes(
             lum,
@@ -307,6 +349,8 @@ def estimate_filters(
     disk: Disk,
     settings: Settings,
     trust: Trust | None = None,
+    *,
+    lum: np.ndarray | None = None,
 ) -> tuple[dict[str, ComponentEstimate], dict[str, Verdict], dict[str, LobeFit]]:
     """α0, ν and µ of both components, and their quality verdicts (paper §3).
 
@@ -321,9 +365,12 @@ def estimate_filters(
     rgb : (H, W, 3) the input in the working space, ≥ 0.
     images : {"low": ..., "high": ...} the two components, same space.
     origin : "opening" or "layer".
+    lum : (H, W) ``luminance(rgb)``, when the caller has it already.
     """
-    trust = trust or trust_map(rgb, disk, untrusted_pixels(rgb, disk, settings))
-    lum = luminance(rgb)
+    lum = luminance(rgb) if lum is None else lum
+    trust = trust or trust_map(rgb, disk, untrusted_pixels(rgb, disk, settings, lum=lum), lum=lum)
+    # Each component's luminance, computed once: it seeds the fit and picks α0 and the ROIs.
+    lums = {name: luminance(img) for name, img in images.items()}
     rois = {"low": settings.rois_low, "high": settings.rois_high}
     verdicts = {name: Verdict() for name in ("low", "high")}
     estimates: dict[str, ComponentEstimate] = {}
@@ -337,12 +384,14 @@ def estimate_filters(
         they give the fit its starting ν_high (and so the density of its samples)."""
         nonlocal start
         if start is None:
-            start = estimate_component(ctx, images["high"], disk, signal="auto", saturated=trust.saturated)
+            start = estimate_component(
+                ctx, images["high"], disk, signal="auto", saturated=trust.saturated, lum=lums["high"]
+            )
         return start
 
     for name in ("low", "high"):
         image = images[name]
-        color = _base_color(image, disk, trust.trusted)
+        color = _base_color(image, disk, trust.trusted, lums[name])
         verdict = verdicts[name]
         est = None
         if rois[name]:
@@ -353,6 +402,7 @@ def estimate_filters(
                 rois=[list(b) for b in rois[name]],
                 signal=settings.signal_of(name),
                 saturated=trust.saturated,
+                lum=lums[name],
             )
             _weak_signatures(est, verdict)
             if "no_valid_signature" in est.warnings:
@@ -360,7 +410,7 @@ def estimate_filters(
         if est is None and color != (0.0, 0.0, 0.0):
             if fits is None:
                 nu_high_start = float(np.clip(automatic_signatures().nu, 1e-3, 0.2))
-                fits = _fit_component_lobes(lum, disk, trust, images, origin, nu_high_start)
+                fits = _fit_component_lobes(lum, disk, trust, lums, origin, nu_high_start)
             if name in fits:
                 fitted[name] = fits[name]
                 est = _model_estimate(name, fits[name], color, verdict)
@@ -370,7 +420,12 @@ def estimate_filters(
                     automatic_signatures()
                     if name == "high"
                     else estimate_component(
-                        ctx, image, disk, signal=settings.signal_of(name), saturated=trust.saturated
+                        ctx,
+                        image,
+                        disk,
+                        signal=settings.signal_of(name),
+                        saturated=trust.saturated,
+                        lum=lums[name],
                     )
                 )
                 verdict.add(
@@ -390,19 +445,20 @@ def estimate_filters(
             )
         est = replace(est, base_color=color) if color != (0.0, 0.0, 0.0) else est
         estimates[name] = _fill_dark_channels(est, image, disk)
-    _judge_components(estimates, verdicts, rgb, trust, origin)
+    _judge_components(estimates, verdicts, lum, trust, origin)
     return estimates, verdicts, fitted
 
 
-def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> None:
-    """Verdicts on what the components hold (module :mod:`clmatcap.decompose.quality`)."""
-    lum = luminance(rgb)
-    peak = float(lum[trust.trusted].max()) if trust.trusted.any() else 0.0
-    bright = float(np.percentile(lum[trust.trusted], 99.0)) if trust.trusted.any() else 0.0
-    black = float(np.mean(lum[trust.trusted] <= BLACK_LEVEL * bright)) if bright > 0 else 1.0
+def _judge_components(estimates, verdicts, lum: np.ndarray, trust: Trust, origin: str) -> None:
+    """Verdicts on what the components hold (module :mod:`clmatcap.decompose.quality`), from the
+    input's luminance ``lum``."""
+    values = lum[trust.trusted]  # taken out once for the four statistics
+    peak = float(values.max()) if values.size else 0.0
+    bright = float(np.percentile(values, 99.0)) if values.size else 0.0
+    black = float(np.mean(values <= BLACK_LEVEL * bright)) if bright > 0 else 1.0
     # "Nearly empty" is judged against the input's typical level, not its
     # peak: an HDR sun would make any diffuse layer look empty.
-    typical = float(np.median(lum[trust.trusted])) if trust.trusted.any() else 0.0
+    typical = float(np.median(values)) if values.size else 0.0
     low_peak = luminance(np.asarray(estimates["low"].base_color))
     if peak <= 0.0:
         for v in verdicts.values():
@@ -453,16 +509,24 @@ def _judge_components(estimates, verdicts, rgb, trust: Trust, origin: str) -> No
 
 
 def untrusted_pixels(
-    rgb: np.ndarray, disk: Disk, settings: Settings, *, ratio: float = AA_RATIO, ring: bool = True
+    rgb: np.ndarray,
+    disk: Disk,
+    settings: Settings,
+    *,
+    ratio: float = AA_RATIO,
+    ring: bool = True,
+    lum: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """The rim pixels left out: the band the settings give, or those found on the input.
 
     The paper's openings (``blocks``, ``reference``) trust every pixel unless
-    a band is given.  ``ratio``, ``ring``: see :func:`clmatcap.decompose.separate.untrusted_rim`.
+    a band is given.  ``ratio``, ``ring``: see :func:`clmatcap.decompose.separate.untrusted_rim`;
+    ``lum`` is ``luminance(rgb)`` when the caller has it already.
     """
     if settings.rim_band is None and settings.opening in METHODS:
         return None
-    return untrusted_rim(luminance(rgb), disk, band_px=settings.rim_band, ratio=ratio, ring=ring)
+    lum = luminance(rgb) if lum is None else lum
+    return untrusted_rim(lum, disk, band_px=settings.rim_band, ratio=ratio, ring=ring)
 
 
 @dataclass
@@ -519,18 +583,19 @@ def analyse(
     timings["read"] = time.perf_counter() - t
     disk = matcap.disk
     t = time.perf_counter()
-    untrusted = untrusted_pixels(rgb, disk, settings)
+    lum = luminance(rgb)  # once: the rim tests, the trust map, the fit and the verdicts read it
+    untrusted = untrusted_pixels(rgb, disk, settings, lum=lum)
     images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
     timings["separate"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    trust = replace(trust_map(rgb, disk, untrusted), specks=specks)
-    estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust)
+    trust = replace(trust_map(rgb, disk, untrusted, lum=lum), specks=specks)
+    estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust, lum=lum)
     if sigma > 0.0:  # the blur's own variance, at the disk centre, is not the material's
         estimates = {name: _unblurred(est, (sigma / disk.r) ** 2) for name, est in estimates.items()}
         verdicts["high"].add("ok", "denoised", f"lossy input: smoothed by a {sigma:g} px Gaussian first")
     timings["estimate"] = time.perf_counter() - t
-    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False)
+    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False, lum=lum)
     return Analysis(matcap, rgb, images, origin, estimates, verdicts, fits, unseen)
 
 
@@ -565,7 +630,8 @@ def decompose(
         analysis.estimates,
     )
     size = settings.paraboloid_size or disk.diameter
-    unseen = analysis.unseen
+    unseen, origin, verdicts, fits = analysis.unseen, analysis.origin, analysis.verdicts, analysis.fits
+    del analysis  # its working-space copy of the input is not needed for the maps
 
     def component_chain(name: str) -> dict:
         """§4.2 for one component, timed stage by stage."""
@@ -574,30 +640,37 @@ def decompose(
         t = time.perf_counter()
         white = _white_balance(images[name], est.base_color)
         pmap, known = unwarp_to_paraboloid(ctx, white, disk, mu=est.mu, size=size, untrusted=unseen)
+        del white  # Component.balanced makes it again on demand
         stage["unwarp"] = time.perf_counter() - t
         t = time.perf_counter()
         filled = inpaint_blind_spot(pmap, known, size=size)
+        del pmap
         stage["inpaint"] = time.perf_counter() - t
-        return {"balanced": white, "pmap": filled, "known": known, "timings": stage}
+        return {"pmap": filled, "known": known, "timings": stage}
 
-    # The two components are independent: run them side by side (numpy and
-    # the queue release the GIL).  A stage's time is the longer of the two.
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clmatcap-component") as pool:
-        chains = dict(zip(("low", "high"), pool.map(component_chain, ("low", "high"))))
+    if 2 * size * size > SERIAL_MAP_TEXELS:
+        # Big maps: one component at a time bounds the peak memory; a stage's time is the sum.
+        chains = {name: component_chain(name) for name in ("low", "high")}
+        combine_time = sum
+    else:
+        # The two components are independent: run them side by side (numpy and
+        # the queue release the GIL).  A stage's time is the longer of the two.
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="clmatcap-component") as pool:
+            chains = dict(zip(("low", "high"), pool.map(component_chain, ("low", "high"))))
+        combine_time = max
     for stage in ("unwarp", "inpaint"):
-        timings[stage] = max(chain["timings"][stage] for chain in chains.values())
+        timings[stage] = combine_time(chain["timings"][stage] for chain in chains.values())
 
     components = [
         Component(
             name=name,
-            origin=analysis.origin,
+            origin=origin,
             image=images[name],
             estimate=estimates[name],
-            balanced=chains[name]["balanced"],
             pmap=chains[name]["pmap"],
             known=chains[name]["known"],
-            quality=analysis.verdicts[name],
-            fit=analysis.fits.get(name),
+            quality=verdicts[name],
+            fit=fits.get(name),
         )
         for name in ("low", "high")
     ]
@@ -710,7 +783,16 @@ def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_lay
         sidecar["timings_s"] = {k: round(float(v), 6) for k, v in dec.timings_s.items()}
 
     maps = {c.name: c.pmap for c in dec.components}
-    sidecar = write_set(outdir, stem, dec.sidecar(stem), maps, write_exr, before_sidecar=timed)
+    writer = write_exr
+    if max(m.shape[0] * m.shape[1] for m in maps.values()) > SERIAL_MAP_TEXELS:
+        # Big maps: the EXRs compress one after the other, bounding the encoder's buffers.
+        lock = threading.Lock()
+
+        def writer(*args, **kwargs):
+            with lock:
+                write_exr(*args, **kwargs)
+
+    sidecar = write_set(outdir, stem, dec.sidecar(stem), maps, writer, before_sidecar=timed)
     log.info(
         "%s: wrote %s.{low,high}.exr and %s.json in %s (%.2f s)",
         dec.matcap.path,
@@ -722,11 +804,6 @@ def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_lay
     return sidecar
 
 
-def preview(image: np.ndarray, path: str | Path, *, exposure: float = 1.0) -> None:
-    """An sRGB PNG of a linear image, for looking at components and maps."""
-    write_image(path, np.clip(image * exposure, 0.0, 1.0))
-
-
 __all__ = [
     "Settings",
     "Component",
@@ -734,5 +811,4 @@ __all__ = [
     "decompose",
     "write_outputs",
     "matcap_from_array",
-    "preview",
 ]

@@ -74,7 +74,10 @@ def saturation_mask(image: np.ndarray, disk: Disk) -> np.ndarray:
     A component whose in-disk maximum exceeds 1 is HDR and has none.
     """
     mask = disk_mask(disk)
-    peak = image.max(axis=-1)
+    # channel by channel: numpy's reduction over a last axis of 3 is some fifty times slower
+    peak = image[..., 0]
+    for c in range(1, image.shape[-1]):
+        peak = np.maximum(peak, image[..., c])
     if float(np.max(np.where(mask, peak, 0.0))) > 1.0 + 1e-3:
         return np.zeros(mask.shape, bool)
     return mask & (peak >= SATURATION_LEVEL)

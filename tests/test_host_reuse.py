@@ -1,0 +1,202 @@
+"""The estimate's and the fill's host work, shared and trimmed: the same answers as the plain forms."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from clmatcap.conventions import Disk, disk_mask, luminance
+from clmatcap.decompose import inpaint, lobes
+from clmatcap.decompose.estimate import base_color, estimate_component
+from clmatcap.decompose.pipeline import (
+    _disk_peak,
+    estimate_filters,
+    matcap_from_array,
+    prepared_input,
+    split_components,
+    trust_map,
+    untrusted_pixels,
+)
+from clmatcap.decompose.rois import SATURATION_LEVEL, saturation_mask
+from clmatcap.settings import Settings
+from clmatcap.validation.bench import generate
+from clmatcap.validation.synth import demo_matcap
+
+
+def _same_estimate(a, b) -> None:
+    assert a.to_json() == b.to_json()
+    assert a.best_pixel == b.best_pixel
+    assert a.floor == b.floor
+
+
+def test_estimate_component_takes_the_callers_luminance(ctx):
+    rgb = np.asarray(demo_matcap(96), np.float32)
+    disk = Disk.inscribed(96, 96)
+    plain = estimate_component(ctx, rgb, disk)
+    given = estimate_component(ctx, rgb, disk, lum=luminance(rgb))
+    _same_estimate(plain, given)
+    assert plain.nu > 0.0
+    # a float64 component is measured on its float32 copy: a float64 luminance is not used for it
+    wide = estimate_component(ctx, rgb.astype(np.float64), disk, lum=luminance(rgb.astype(np.float64)))
+    _same_estimate(plain, wide)
+
+
+def test_base_color_ranks_by_the_given_luminance():
+    disk = Disk.inscribed(16, 16)
+    image = np.zeros((16, 16, 3), np.float32)
+    image[8, 8] = (1.0, 1.0, 1.0)
+    image[5, 9] = (0.2, 0.1, 0.0)
+    assert base_color(image, disk) == ((1.0, 1.0, 1.0), (8, 8))
+    ranks = luminance(image)
+    ranks[8, 8] = 0.0  # the caller has left that pixel out
+    color, pixel = base_color(image, disk, lum=ranks)
+    assert pixel == (9, 5)
+    assert color == pytest.approx((0.2, 0.1, 0.0))
+
+
+def test_trust_map_and_estimate_with_the_shared_luminance(ctx):
+    settings = Settings()
+    matcap, rgb, layers, _ = prepared_input(matcap_from_array(generate("sharp-noisy-8-bit", 128)), settings)
+    disk = matcap.disk
+    lum = luminance(rgb)
+    untrusted = untrusted_pixels(rgb, disk, settings)
+    assert np.array_equal(untrusted, untrusted_pixels(rgb, disk, settings, lum=lum))
+    plain, given = trust_map(rgb, disk, untrusted), trust_map(rgb, disk, untrusted, lum=lum)
+    for name in ("trusted", "rim_band", "saturated", "outliers"):
+        assert np.array_equal(getattr(plain, name), getattr(given, name)), name
+    assert plain.noise == given.noise > 0.0
+    images, origin, _ = split_components(ctx, rgb, layers, disk, settings, untrusted)
+    a = estimate_filters(ctx, rgb, images, origin, disk, settings, plain)
+    b = estimate_filters(ctx, rgb, images, origin, disk, settings, given, lum=lum)
+    for name in ("low", "high"):
+        _same_estimate(a[0][name], b[0][name])
+        assert a[1][name].to_json() == b[1][name].to_json()
+
+
+def test_saturation_mask_per_channel_maximum():
+    rng = np.random.default_rng(3)
+    disk = Disk.inscribed(40, 40)
+    image = rng.uniform(0.0, 1.0, (40, 40, 3)).astype(np.float32)
+    image[10, 10, 2] = 0.99
+    expected = disk_mask(disk) & (image.max(axis=-1) >= SATURATION_LEVEL)
+    assert expected[10, 10]
+    assert np.array_equal(saturation_mask(image, disk), expected)
+
+
+def test_disk_peak_is_the_max_over_disk_pixels():
+    rng = np.random.default_rng(4)
+    disk = Disk(cx=20.0, cy=18.0, r=11.0, width=48, height=40)
+    image = rng.uniform(0.0, 1.0, (40, 48, 3)).astype(np.float32)
+    image[0, 0] = 5.0  # outside the disk: not counted
+    assert np.array_equal(_disk_peak(image, disk), image[disk_mask(disk)].max(axis=0))
+
+
+def test_eroded_equals_binary_erosion():
+    rng = np.random.default_rng(5)
+    for shape in ((1, 1), (2, 6), (3, 3), (31, 17), (64, 64)):
+        mask = rng.uniform(size=shape) > 0.15
+        assert np.array_equal(lobes._eroded(mask), ndimage.binary_erosion(mask, iterations=1)), shape
+
+
+def _peaks_reference(image, disk, trusted, count):
+    """The peak finder with its maximum filter over the whole image."""
+    sm = ndimage.gaussian_filter(np.where(trusted, image, 0.0), 1.0)
+    w = ndimage.gaussian_filter(trusted.astype(np.float64), 1.0)
+    sm = np.where(trusted & (w > 0.5), sm / np.maximum(w, 1e-9), -np.inf)
+    top = float(np.max(sm))
+    size = max(5, int(round(0.08 * disk.r)) | 1)
+    rows, cols = np.nonzero((sm == ndimage.maximum_filter(sm, size=size)) & (sm >= lobes.PEAK_FRACTION * top))
+    picked = []
+    for idx in np.argsort(-sm[rows, cols]):
+        r, c = int(rows[idx]), int(cols[idx])
+        if all((r - pr) ** 2 + (c - pc) ** 2 >= (0.1 * disk.r) ** 2 for pr, pc in picked):
+            picked.append((r, c))
+            if len(picked) >= count:
+                break
+    return picked
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_peaks_in_the_bright_box_match_the_whole_image(seed):
+    rng = np.random.default_rng(seed)
+    disk = Disk.inscribed(120, 120)
+    trusted = disk_mask(disk)
+    image = ndimage.gaussian_filter(rng.uniform(size=(120, 120)), 3.0)
+    # bright spots, one at the image's edge, where the filter's reflection matters
+    for r, c in ((5, 60), (60, 60), (90, 30)):
+        image[r, c] += 2.0
+    found = lobes._peaks(image, disk, trusted, 4)
+    assert found == _peaks_reference(image, disk, trusted, 4)
+    assert len(found) >= 2
+    assert lobes._peaks(image, disk, trusted, 1) == _peaks_reference(image, disk, trusted, 1) == found[:1]
+
+
+def test_single_peak_with_a_tied_top_takes_the_full_search():
+    disk = Disk.inscribed(64, 64)
+    trusted = disk_mask(disk)
+    image = np.full((64, 64), 0.5)  # a flat top: every pixel ties
+    assert lobes._peaks(image, disk, trusted, 1) == _peaks_reference(image, disk, trusted, 1)
+
+
+def test_outlier_mask_and_noise_match_the_plain_forms():
+    rng = np.random.default_rng(6)
+    lum = ndimage.gaussian_filter(rng.uniform(size=(80, 80)), 2.0).astype(np.float32)
+    lum += rng.normal(0.0, 0.002, lum.shape).astype(np.float32)
+    lum[40, 41] = 2.0  # a hot pixel
+    lum[12, 30] = 0.0  # a dead one
+    mask = disk_mask(Disk.inscribed(80, 80))
+    filled = np.where(mask, lum, 0.0)
+    mean = ndimage.uniform_filter(filled, 3) / np.maximum(
+        ndimage.uniform_filter(mask.astype(np.float64), 3), 1e-9
+    )
+    res = (lum - mean)[ndimage.binary_erosion(mask)]
+    assert lobes.noise_sigma(lum, mask) == float(1.4826 * np.median(np.abs(res - np.median(res))))
+    sigma = lobes.noise_sigma(lum, mask)
+    out = lobes.outlier_mask(lum, mask, sigma)
+    values = np.pad(np.where(mask, lum, np.nan).astype(np.float64), 1, constant_values=np.nan)
+    windows = np.stack([values[dy : dy + 80, dx : dx + 80] for dy in range(3) for dx in range(3)], axis=-1)
+    with warnings.catch_warnings():  # all-NaN windows outside the disk
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(np.where(mask[..., None], windows, np.nan), axis=-1)
+    expected = mask & (
+        np.abs(lum - median) > lobes.OUTLIER_NOISE * max(sigma, 1e-3 * float(np.abs(lum[mask]).max()))
+    )
+    assert np.array_equal(out, expected)
+    assert out[40, 41] and out[12, 30]
+
+
+def test_disc_fill_sparse_gather_is_the_four_tap_sum():
+    rng = np.random.default_rng(7)
+    bins = 40
+    phi = rng.uniform(-np.pi, np.pi, 400)
+    values = np.concatenate([rng.uniform(size=(400, 3)), np.full((400, 1), 30.0)], axis=1)
+    table = inpaint._AngleTable(phi, values, bins)
+    x, y = rng.uniform(-30, 30, 2000), rng.uniform(-30, 30, 2000)
+    got = inpaint.disc_fill(table, 30.0, x, y, 3, key=("test-disc-fill", 7))
+    angles, n_r, sampler = inpaint._disc_sampler((("test-disc-fill", 7), x.size), x, y, bins, 30.0)
+    assert np.array_equal(np.diff(sampler.indptr), np.full(x.size, 4))
+    assert np.allclose(np.asarray(sampler.sum(axis=1)).ravel(), 1.0, atol=1e-6)
+    # the reference: the polar grid sampled tap by tap
+    modes = np.fft.rfft(table.table[:, :3], axis=0) / bins
+    profiles = inpaint._mode_profiles(np.arange(modes.shape[0]), np.linspace(0.0, 1.0, n_r))
+    polar = np.fft.irfft(profiles[:, :, None] * modes[None], n=angles, axis=1) * angles
+    polar = np.concatenate([polar, polar[:, :1]], axis=1).reshape(-1, 3)
+    dense = sampler.toarray().astype(np.float64)
+    assert np.allclose(got, dense @ polar, atol=1e-5)
+    # a constant boundary fills with that constant
+    flat = inpaint._AngleTable(phi, np.concatenate([np.full((400, 3), 0.25), values[:, 3:]], axis=1), bins)
+    assert np.allclose(inpaint.disc_fill(flat, 30.0, x, y, 3, key=("test-disc-fill", 8)), 0.25, atol=1e-6)
+
+
+def test_disc_sampler_is_kept_by_its_key():
+    rng = np.random.default_rng(8)
+    x, y = rng.uniform(-20, 20, 300), rng.uniform(-20, 20, 300)
+    first = inpaint._disc_sampler(("test-sampler-key", 300), x, y, 32, 20.0)
+    # a hit neither reads nor copies the points again: the key names them
+    again = inpaint._disc_sampler(("test-sampler-key", 300), x[::-1].copy(), y, 32, 20.0)
+    assert again is first
+    other = inpaint._disc_sampler(("test-sampler-key", 300), x, y, 32, 21.0)
+    assert other is not first and other[1] == first[1] + 1
