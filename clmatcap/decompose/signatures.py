@@ -76,6 +76,8 @@ Signature analysis (Fig. 4), per pixel
     window (balance of R' at most ``VALUE_BALANCE_MAX``).  µ = µ(ν)
     (:func:`clmatcap.conventions.mu_of_nu`).
 
+Size: about 520 lines, one module because the kernel driver, its float64
+reference and the ε* pick read the same window ladder and must stay in step.
 """
 
 from __future__ import annotations

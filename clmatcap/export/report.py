@@ -30,6 +30,9 @@ image eagerly and writes a JSON verdict into ``<pre id="selftest-result">``:
 the images that failed to decode (naturalWidth 0) and every error or
 ``console.error`` the page saw.  The browser test reads it with headless
 Chromium's ``--dump-dom``.
+
+Size: about 580 lines, one module: the page is one template, and its rows,
+thumbnails and escaping rules are read together when the page changes.
 """
 
 from __future__ import annotations

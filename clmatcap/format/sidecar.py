@@ -18,6 +18,9 @@ so a truncated map is found by a ``stat``.
 The schemas (``schemas/decomposition-1.schema.json`` for sidecars,
 ``report-1.schema.json`` for batch reports; JSON Schema draft 2020-12) are
 part of the package; :func:`schema` and :func:`report_schema` load them.
+
+Size: about 500 lines, one module on purpose: it is the format's single
+reader and writer, so every field's rule is in one place.
 """
 
 from __future__ import annotations
