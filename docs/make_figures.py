@@ -48,6 +48,14 @@ def gap(height: int = HEIGHT, width: int = 6) -> np.ndarray:
     return np.ones((height, width, 3), np.float32)
 
 
+def strip(*images: np.ndarray) -> list[np.ndarray]:
+    """The images fitted to one height, a gap between each two: the parts of a figure row."""
+    parts = [fit(images[0])]
+    for image in images[1:]:
+        parts += [gap(), fit(image)]
+    return parts
+
+
 def main() -> int:
     if not SHARED.is_dir():
         print(f"sample MatCaps not found at {SHARED}", file=sys.stderr)
@@ -56,17 +64,7 @@ def main() -> int:
     timings = {}
     for name in EXAMPLES:
         dec = decompose(ctx, SHARED / name)
-        parts = [
-            fit(dec.matcap.rgb),
-            gap(),
-            fit(dec.low.image),
-            gap(),
-            fit(dec.high.image),
-            gap(),
-            fit(dec.low.pmap),
-            gap(),
-            fit(dec.high.pmap),
-        ]
+        parts = strip(dec.matcap.rgb, dec.low.image, dec.high.image, dec.low.pmap, dec.high.pmap)
         row = np.concatenate(parts, axis=1)
         write_image(HERE / "images" / f"decomposition_{Path(name).stem}.png", row)
         timings[name] = {k: round(v, 3) for k, v in dec.timings_s.items()}
@@ -103,15 +101,7 @@ def before_after(ctx) -> None:
     for name in COLLAPSED:
         paper = decompose(ctx, SHARED / name, settings=Settings(opening="blocks"))
         robust = decompose(ctx, SHARED / name)
-        parts = [
-            fit(robust.matcap.rgb),
-            gap(),
-            fit(paper.low.image),
-            gap(),
-            fit(robust.low.image),
-            gap(),
-            fit(robust.high.image),
-        ]
+        parts = strip(robust.matcap.rgb, paper.low.image, robust.low.image, robust.high.image)
         rows += [np.concatenate(parts, axis=1), np.ones((6, sum(p.shape[1] for p in parts), 3), np.float32)]
     write_image(HERE / "images" / "real_art_before_after.png", np.concatenate(rows[:-1], axis=0))
 

@@ -7,6 +7,7 @@ import json
 import jsonschema
 import numpy as np
 import pytest
+from helpers import STAGES
 
 from clmatcap.conventions import Disk, disk_mask
 from clmatcap.decompose.paraboloid import unwarp_reference
@@ -78,15 +79,7 @@ def test_files_headers_and_sidecar(tmp_path, demo_decomposition):
     assert on_disk["schema"] == SCHEMA_ID
     size = on_disk["paraboloid"]["size"]
     assert size == 128 and on_disk["paraboloid"]["width"] == 256
-    assert set(on_disk["timings_s"]) >= {
-        "read",
-        "separate",
-        "estimate",
-        "unwarp",
-        "inpaint",
-        "write",
-        "total",
-    }
+    assert set(on_disk["timings_s"]) >= STAGES
     for name in ("low", "high"):
         comp = on_disk["components"][name]
         pixels, attrs = read_exr(tmp_path / comp["file"])

@@ -4,19 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import coverage
 
 from clmatcap.conventions import Disk
 from clmatcap.io.disk import detect_disk, fit_circle
 from clmatcap.io.images import read_matcap
-
-
-def coverage(w: int, h: int, cx: float, cy: float, r: float, ss: int = 4) -> np.ndarray:
-    """Fraction of each pixel inside the circle (ss x ss supersampling): an anti-aliased disk."""
-    o = (np.arange(ss) + 0.5) / ss
-    x = (np.arange(w)[:, None] + o[None, :]).ravel()
-    y = (np.arange(h)[:, None] + o[None, :]).ravel()
-    inside = (x[None, :] - cx) ** 2 + (y[:, None] - cy) ** 2 < r * r
-    return inside.reshape(h, ss, w, ss).mean(axis=(1, 3))
 
 
 def shaded_sphere(w, h, cx, cy, r, *, colour=(0.8, 0.5, 0.3), background=(0.0, 0.0, 0.0), noise=0.0, seed=0):

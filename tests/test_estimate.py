@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pyopencl as cl
 import pytest
+from helpers import FIG5
 
 from clmatcap.conventions import Disk, disk_mask, luminance, mu_of_nu, normal_to_pixel, unwarp
 from clmatcap.decompose import signatures
@@ -274,18 +275,6 @@ def test_analysis_floor_and_ceiling():
 
 
 # --- Fig. 5: accuracy on analytic primitives --------------------------------
-
-FIG5 = [  # kind, theta, phi, variance: blobs judged on R, edges on R'
-    ("blob", 0.70, 0.4, 0.005),
-    ("blob", 0.90, 2.5, 0.01),
-    ("blob", -0.60, -2.0, 0.02),
-    ("blob", 0.50, 1.2, 0.05),
-    ("blob", 0.45, -0.7, 0.1),
-    ("edge", 0.80, 0.3, 0.005),
-    ("edge", 0.60, 2.2, 0.02),
-    ("edge", -0.50, -1.5, 0.05),
-    ("edge", 0.45, -2.8, 0.1),
-]
 
 
 def test_fig5_accuracy_at_three_resolutions(ctx):

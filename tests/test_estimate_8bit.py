@@ -13,23 +13,12 @@ import math
 
 import numpy as np
 import pytest
+from helpers import FIG5
 
 from clmatcap.decompose.estimate import estimate_component
 from clmatcap.io.images import srgb_decode, srgb_encode
 from clmatcap.validation.synth import Primitive, primitive_matcap, quantize_srgb8
 
-# the nine primitives of tests/test_estimate.py FIG5: kind, theta, phi, variance
-FIG5 = [
-    ("blob", 0.70, 0.4, 0.005),
-    ("blob", 0.90, 2.5, 0.01),
-    ("blob", -0.60, -2.0, 0.02),
-    ("blob", 0.50, 1.2, 0.05),
-    ("blob", 0.45, -0.7, 0.1),
-    ("edge", 0.80, 0.3, 0.005),
-    ("edge", 0.60, 2.2, 0.02),
-    ("edge", -0.50, -1.5, 0.05),
-    ("edge", 0.45, -2.8, 0.1),
-]
 SIZES = (128, 256, 512)
 
 _cache: dict[tuple[int, int], tuple[np.ndarray, object, Primitive]] = {}

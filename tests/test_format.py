@@ -10,6 +10,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from helpers import component_entry
 
 from clmatcap import __version__
 from clmatcap.errors import InputError
@@ -35,17 +36,7 @@ S = 8
 
 
 def entry(name: str, stem: str = "m") -> dict:
-    return {
-        "file": f"{stem}.{name}.exr",
-        "origin": "opening",
-        "base_color": [0.5, 0.4, 0.3],
-        "nu": 0.1,
-        "mu": 0.7,
-        "epsilon": 0.3,
-        "signal": "value",
-        "rois": [],
-        "auto_roi": True,
-    }
+    return component_entry(name, stem)
 
 
 def fresh(size: int = S, settings=None) -> dict:

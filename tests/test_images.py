@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+from helpers import coverage
 
 from clmatcap.conventions import Disk
 from clmatcap.errors import InputError
@@ -188,12 +189,7 @@ def test_grey_alpha_png_with_real_alpha_gives_the_disk(tmp_path):
 def test_rgba_png_with_antialiased_alpha_gives_a_subpixel_disk(tmp_path):
     w = h = 128
     cx, cy, r = 60.3, 67.8, 41.2
-    ss = 8
-    o = (np.arange(ss) + 0.5) / ss
-    xs = (np.arange(w)[:, None] + o).ravel()
-    cov = (
-        (((xs[None, :] - cx) ** 2 + (xs[:, None] - cy) ** 2) < r * r).reshape(h, ss, w, ss).mean(axis=(1, 3))
-    )
+    cov = coverage(w, h, cx, cy, r, ss=8)
     rgba = np.concatenate([np.full((h, w, 3), 0.5), cov[..., None]], axis=-1)
     p = write_oiio(tmp_path / "rgba.png", (rgba * 255).round().astype(np.uint8), "uint8", alpha_channel=3)
     m = read_matcap(p)
@@ -366,12 +362,7 @@ def test_a_margin_sphere_in_an_8bit_png_is_found(tmp_path):
     # Anti-aliased in the encoded values, as paint programs do: the edge is judged in sRGB.
     w = h = 160
     cx, cy, r = 82.0, 76.5, 61.0
-    ss = 8
-    o = (np.arange(ss) + 0.5) / ss
-    xs = (np.arange(w)[:, None] + o).ravel()
-    cov = (
-        (((xs[None, :] - cx) ** 2 + (xs[:, None] - cy) ** 2) < r * r).reshape(h, ss, w, ss).mean(axis=(1, 3))
-    )
+    cov = coverage(w, h, cx, cy, r, ss=8)
     enc = cov[..., None] * np.array([0.8, 0.6, 0.4]) + (1 - cov[..., None]) * np.array([0.2, 0.2, 0.25])
     m = read_matcap(write_oiio(tmp_path / "margin.png", (enc * 255).round().astype(np.uint8), "uint8"))
     assert m.source["disk"]["method"] == "background"

@@ -17,6 +17,7 @@ import jsonschema
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import component_entry
 
 from clmatcap import __version__
 from clmatcap.batch import executors, worker
@@ -67,18 +68,7 @@ def make_sidecar(source: Path, settings: dict, stem: str, low=None, high=None) -
     """A schema-valid sidecar for ``source``, with the given component qualities (None: no field)."""
 
     def component(name, quality):
-        entry = {
-            "file": f"{stem}.{name}.exr",
-            "origin": "opening",
-            "base_color": [0.5, 0.4, 0.3],
-            "nu": 0.1,
-            "mu": 0.7,
-            "epsilon": 0.3,
-            "signal": "value",
-            "rois": [[0, 0, 4, 4]],
-            "auto_roi": True,
-            "warnings": [],
-        }
+        entry = component_entry(name, stem, rois=[[0, 0, 4, 4]], warnings=[])
         if quality is not None:
             entry["quality"] = quality
         return entry

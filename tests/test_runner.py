@@ -9,7 +9,6 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 from click.testing import CliRunner
+from helpers import STAGES, convert_command
 
 from clmatcap.batch.runner import (
     Job,
@@ -267,15 +267,7 @@ def test_mixed_folder_good_and_bad_files_then_a_rerun_converts_nothing(tmp_path)
             sidecar = check_outputs(Path(entry["output"]))
             assert entry["components"]["low"]["nu"] == sidecar["components"]["low"]["nu"]
             assert entry["components"]["high"]["mu"] == sidecar["components"]["high"]["mu"]
-            assert set(entry["timings_s"]) >= {
-                "read",
-                "separate",
-                "estimate",
-                "unwarp",
-                "inpaint",
-                "write",
-                "total",
-            }
+            assert set(entry["timings_s"]) >= STAGES
             assert entry["device"] == report["device"]
             assert entry["quality"] == quality_of(sidecar)  # ok when the sidecar has none
         else:
@@ -377,19 +369,7 @@ def test_sigkill_mid_run_then_rerun_completes(tmp_path):
     count = 10
     _write_library(tmp_path / "in", count)
     out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        "-m",
-        "clmatcap",
-        "convert",
-        str(tmp_path / "in"),
-        "-o",
-        str(out),
-        "--size",
-        str(SIZE),
-        "--jobs",
-        "2",
-    ]
+    cmd = convert_command(tmp_path / "in", out, "--size", str(SIZE), "--jobs", "2")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         _wait_for_sidecar(out, proc)
@@ -430,21 +410,9 @@ def test_sigint_finishes_files_in_flight_reports_and_exits_130(tmp_path):
     count = 10
     _write_library(tmp_path / "in", count)
     out, report_path = tmp_path / "out", tmp_path / "report.json"
-    cmd = [
-        sys.executable,
-        "-m",
-        "clmatcap",
-        "convert",
-        str(tmp_path / "in"),
-        "-o",
-        str(out),
-        "--size",
-        str(SIZE),
-        "--jobs",
-        "2",
-        "--report",
-        str(report_path),
-    ]
+    cmd = convert_command(
+        tmp_path / "in", out, "--size", str(SIZE), "--jobs", "2", "--report", str(report_path)
+    )
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:
         _wait_for_sidecar(out, proc)
@@ -784,7 +752,7 @@ def test_sigterm_writes_the_report_without_waiting_for_the_files_in_flight(tmp_p
     count = 10
     _write_library(tmp_path / "in", count)
     out, report_path = tmp_path / "out", tmp_path / "report.json"
-    cmd = [sys.executable, "-m", "clmatcap", "convert", str(tmp_path / "in"), "-o", str(out)]
+    cmd = convert_command(tmp_path / "in", out)
     cmd += ["--size", str(SIZE), "--jobs", "2", "--report", str(report_path)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:

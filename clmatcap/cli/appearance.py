@@ -7,34 +7,29 @@ from pathlib import Path
 
 import click
 
-from clmatcap.cli.params import absolute_paths_option, edit_list, naming_edits
+from clmatcap.cli.params import (
+    absolute_paths_option,
+    cl_context,
+    edit_options,
+    load_for_edit,
+    naming_edits,
+    output_option,
+    sidecar_argument,
+    size_option,
+)
 
 log = logging.getLogger(__name__)
-
-
-def _context(click_ctx):
-    from clmatcap.opencl.device import get_context
-
-    return get_context(click_ctx.obj["device"])
 
 
 # ------------------------------------------------------------------- render
 
 
 @click.command()
-@click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, dir_okay=False),
-    required=True,
-    help="Image to write: .png/.tif (8-bit sRGB with alpha) or .exr (linear, half float).",
-)
-@click.option(
-    "--size",
-    type=click.IntRange(8, 16384),
-    default=None,
-    help="Side in pixels of the sphere or mesh render.  Default: the sphere at the input "
+@sidecar_argument
+@output_option("Image to write: .png/.tif (8-bit sRGB with alpha) or .exr (linear, half float).")
+@size_option(
+    16384,
+    "Side in pixels of the sphere or mesh render.  Default: the sphere at the input "
     "MatCap's size and disk; 512 for meshes.  Normal maps render at their own size.",
 )
 @click.option(
@@ -49,20 +44,10 @@ def _context(click_ctx):
     metavar="FILE.obj|FILE.ply|demo:knot|demo:blob",
     help="Render a triangle mesh, rasterised orthographically with smooth shading.",
 )
-@click.option(
-    "--rotate",
-    "rotations",
-    multiple=True,
-    metavar="AXIS=DEG",
-    help="Rotate the lighting (both components), right-handed about the view-space axis "
+@edit_options(
+    rotate_help="Rotate the lighting (both components), right-handed about the view-space axis "
     "x, y, z or X,Y,Z; repeatable, applied in order after --edit.",
-)
-@click.option(
-    "--edit",
-    "edit_file",
-    type=click.Path(path_type=Path, dir_okay=False, exists=True),
-    default=None,
-    help="JSON list of edits (rotate, color, intensity, roughness, silhouette, mix, paint, light, "
+    edit_help="JSON list of edits (rotate, color, intensity, roughness, silhouette, mix, paint, light, "
     "texture); file names in it are relative to it.",
 )
 @click.option(
@@ -75,7 +60,6 @@ def _context(click_ctx):
 def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file, save_as):
     """Render a decomposition: the sphere, a normal map or a mesh, with edits (paper §5)."""
     from clmatcap.conventions import Disk
-    from clmatcap.edit.appearance import Appearance
     from clmatcap.edit.edits import apply_edits
     from clmatcap.edit.render import render_normals, render_sphere
     from clmatcap.format.sidecar import frame_of
@@ -86,15 +70,9 @@ def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file
     suffix = output.suffix.lower()
     if suffix not in (".png", ".tif", ".tiff", ".exr"):
         raise click.BadParameter(f"{output}: use .png, .tif or .exr", param_hint="-o")
-    edits = edit_list(edit_file, rotations)
-    # The sidecar first: a wrong file (an image, a hostile sidecar) is one InputError line naming it,
-    # which FriendlyGroup prints, and needs no OpenCL device to say so.
-    appearance = Appearance.load(sidecar)
-    cl_ctx = _context(click_ctx)
+    edits, appearance, cl_ctx, base_dir = load_for_edit(click_ctx, sidecar, edit_file, rotations)
     with naming_edits(edit_file):
-        edited = apply_edits(
-            cl_ctx, appearance, edits, base_dir=edit_file.parent if edit_file is not None else None
-        )
+        edited = apply_edits(cl_ctx, appearance, edits, base_dir=base_dir)
     if normals is not None:
         from clmatcap.io.normalmap import read_normal_map
 
@@ -133,35 +111,16 @@ def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file
 
 
 @click.command()
-@click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, dir_okay=False),
-    required=True,
-    help="MatCap to write: .png (8-bit sRGB, alpha 0 outside the disk), .jpg/.tif (8-bit sRGB, "
-    "black outside), or .exr (a Blender studio-light MatCap: diffuse.* = low, specular.* = high).",
+@sidecar_argument
+@output_option(
+    "MatCap to write: .png (8-bit sRGB, alpha 0 outside the disk), .jpg/.tif (8-bit sRGB, "
+    "black outside), or .exr (a Blender studio-light MatCap: diffuse.* = low, specular.* = high)."
 )
-@click.option(
-    "--size",
-    type=click.IntRange(8, 16384),
-    default=None,
-    help="Side in pixels.  Default: the input MatCap's disk diameter.",
-)
-@click.option(
-    "--rotate",
-    "rotations",
-    multiple=True,
-    metavar="AXIS=DEG",
-    help="Rotate the lighting (both components) about the view-space axis x, y, z or X,Y,Z; "
+@size_option(16384, "Side in pixels.  Default: the input MatCap's disk diameter.")
+@edit_options(
+    rotate_help="Rotate the lighting (both components) about the view-space axis x, y, z or X,Y,Z; "
     "repeatable, applied in order after --edit.",
-)
-@click.option(
-    "--edit",
-    "edit_file",
-    type=click.Path(path_type=Path, dir_okay=False, exists=True),
-    default=None,
-    help="JSON list of edits (see `clmatcap render --help`); file names in it are relative to it.",
+    edit_help="JSON list of edits (see `clmatcap render --help`); file names in it are relative to it.",
 )
 @click.option(
     "--turntable",
@@ -174,18 +133,12 @@ def render(click_ctx, sidecar, output, size, normals, mesh, rotations, edit_file
 @click.pass_context
 def bake(click_ctx, sidecar, output, size, rotations, edit_file, turntable):
     """Bake a decomposition (edited, rotated) back into a MatCap other tools read as it is."""
-    from clmatcap.edit.appearance import Appearance
     from clmatcap.export.bake import IMAGE_SUFFIXES, bake_turntable
     from clmatcap.export.bake import bake as bake_one
 
     if output.suffix.lower() not in IMAGE_SUFFIXES + (".exr",):
         raise click.BadParameter(f"{output}: use {', '.join(IMAGE_SUFFIXES)} or .exr", param_hint="-o")
-    edits = edit_list(edit_file, rotations)
-    # The sidecar first: a wrong file (an image, a hostile sidecar) is one InputError line naming it,
-    # which FriendlyGroup prints, and needs no OpenCL device to say so.
-    appearance = Appearance.load(sidecar)
-    cl_ctx = _context(click_ctx)
-    base_dir = edit_file.parent if edit_file is not None else None
+    edits, appearance, cl_ctx, base_dir = load_for_edit(click_ctx, sidecar, edit_file, rotations)
     with naming_edits(edit_file):
         if turntable:
             for path in bake_turntable(
@@ -197,14 +150,8 @@ def bake(click_ctx, sidecar, output, size, rotations, edit_file, turntable):
 
 
 @click.command()
-@click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, dir_okay=False),
-    required=True,
-    help="Lat-long (equirectangular) EXR to write, linear, half float.",
-)
+@sidecar_argument
+@output_option("Lat-long (equirectangular) EXR to write, linear, half float.")
 @click.option(
     "--component",
     type=click.Choice(["low", "high", "both"]),
@@ -218,19 +165,9 @@ def bake(click_ctx, sidecar, output, size, rotations, edit_file, turntable):
     default=None,
     help="Width W in pixels (even; height W/2).  Default: a power of two ≥ π·S.",
 )
-@click.option(
-    "--rotate",
-    "rotations",
-    multiple=True,
-    metavar="AXIS=DEG",
-    help="Rotate the lighting first (as for bake); repeatable.",
-)
-@click.option(
-    "--edit",
-    "edit_file",
-    type=click.Path(path_type=Path, dir_okay=False, exists=True),
-    default=None,
-    help="JSON list of edits applied first (rotation, colour, intensity, roughness, paint, ...).",
+@edit_options(
+    rotate_help="Rotate the lighting first (as for bake); repeatable.",
+    edit_help="JSON list of edits applied first (rotation, colour, intensity, roughness, paint, ...).",
 )
 @click.pass_context
 def envmap(click_ctx, sidecar, output, component, width, rotations, edit_file):
@@ -240,40 +177,23 @@ def envmap(click_ctx, sidecar, output, component, width, rotations, edit_file):
     MatCap's centre: it faces three.js's default camera and, with Blender's
     world (X, Y, Z) = view (x, -z, y), the Front-view camera.
     """
-    from clmatcap.edit.appearance import Appearance
     from clmatcap.export.envmap import envmap as write_env
 
     if output.suffix.lower() != ".exr":
         raise click.BadParameter(f"{output}: an environment map is written as .exr", param_hint="-o")
     if width is not None and width % 2:
         raise click.BadParameter(f"{width}: the width must be even", param_hint="--width")
-    edits = edit_list(edit_file, rotations)
-    # The sidecar first: a wrong file (an image, a hostile sidecar) is one InputError line naming it,
-    # which FriendlyGroup prints, and needs no OpenCL device to say so.
-    appearance = Appearance.load(sidecar)
-    cl_ctx = _context(click_ctx)
+    edits, appearance, cl_ctx, base_dir = load_for_edit(click_ctx, sidecar, edit_file, rotations)
     with naming_edits(edit_file):
         path = write_env(
-            cl_ctx,
-            appearance,
-            output,
-            component=component,
-            width=width,
-            edits=edits,
-            base_dir=edit_file.parent if edit_file is not None else None,
+            cl_ctx, appearance, output, component=component, width=width, edits=edits, base_dir=base_dir
         )
     click.echo(str(path))
 
 
 @click.command()
 @click.argument("outdir", type=click.Path(path_type=Path, file_okay=False, exists=True))
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, dir_okay=False),
-    required=True,
-    help="The HTML page; thumbnails go to OUTPUT_STEM_files/ beside it unless --embed.",
-)
+@output_option("The HTML page; thumbnails go to OUTPUT_STEM_files/ beside it unless --embed.")
 @click.option(
     "--run-report",
     "run_reports",
@@ -305,7 +225,7 @@ def report(click_ctx, outdir, output, run_reports, thumb, rotate, embed, absolut
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--rotate") from None
     path = write_html_report(
-        _context(click_ctx),
+        cl_context(click_ctx),
         outdir,
         output,
         run_reports=run_reports,

@@ -22,9 +22,12 @@ from clmatcap.cli.params import (
     OPTION_NAMES,
     absolute_paths_option,
     check_boxes,
+    cl_context,
     decomposition_options,
     given,
     make_settings,
+    output_option,
+    size_option,
 )
 from clmatcap.errors import ClmatcapError
 from clmatcap.io.images import pixel_budget
@@ -252,10 +255,9 @@ def write_reports(
         click.echo(summary_table(_printable(report)))
     if report_html is not None:
         from clmatcap.export.report import write_html_report
-        from clmatcap.opencl.device import get_context
 
         write_html_report(
-            get_context(click_ctx.obj["device"]),
+            cl_context(click_ctx),
             plan.outdir,
             report_html,
             run_reports=[report_path] if report_path is not None else [report],
@@ -274,22 +276,16 @@ def _printable(report: dict) -> dict:
 
 @click.command()
 @click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
-@click.option(
-    "-o",
-    "--output",
-    "outdir",
-    type=click.Path(path_type=Path, file_okay=False),
-    default=None,
-    help="Folder for NAME.low.exr, NAME.high.exr and NAME.json.  Input folders are mirrored "
+@output_option(
+    "Folder for NAME.low.exr, NAME.high.exr and NAME.json.  Input folders are mirrored "
     "below it.  Required unless the manifest names one (then this overrides it).",
+    folder=True,
+    required=False,
+    dest="outdir",
 )
 @decomposition_options
-@click.option(
-    "--size",
-    "paraboloid_size",
-    type=click.IntRange(8, 8192),
-    default=None,
-    help="Paraboloid half size S (maps are 2S × S).  Default: the disk's diameter.",
+@size_option(
+    8192, "Paraboloid half size S (maps are 2S × S).  Default: the disk's diameter.", dest="paraboloid_size"
 )
 @click.option(
     "--keep-layers",

@@ -9,16 +9,17 @@ from pathlib import Path
 
 import click
 
-from clmatcap.cli.params import BOX, OPTION_NAMES, check_boxes, decomposition_options, make_settings
+from clmatcap.cli.params import (
+    BOX,
+    OPTION_NAMES,
+    check_boxes,
+    cl_context,
+    decomposition_options,
+    make_settings,
+)
 from clmatcap.errors import ClmatcapError, InputError
 
 log = logging.getLogger(__name__)
-
-
-def _context(click_ctx):
-    from clmatcap.opencl.device import get_context
-
-    return get_context(click_ctx.obj["device"])
 
 
 def _require_matplotlib() -> None:
@@ -144,9 +145,11 @@ def estimate(
         check_boxes_in_disk(option_boxes, matcap.disk, option)
     try:
         if component == "full":
-            est, disk = _estimate_full(_context(click_ctx), matcap, settings, [list(b) for b in rois] or None)
+            est, disk = _estimate_full(
+                cl_context(click_ctx), matcap, settings, [list(b) for b in rois] or None
+            )
         else:
-            result = analyse(_context(click_ctx), matcap, settings=settings)
+            result = analyse(cl_context(click_ctx), matcap, settings=settings)
     except ClmatcapError:
         raise
     except ValueError as exc:

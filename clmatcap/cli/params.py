@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+from pathlib import Path
 
 import click
 
@@ -69,6 +70,55 @@ def make_settings(values: dict, *, option_names: dict | None = None) -> Settings
         name = str(exc).split(" ", 1)[0].rstrip(":")
         hint = (option_names or {}).get(name, "--" + name.replace("_", "-"))
         raise click.BadParameter(str(exc), param_hint=hint) from None
+
+
+def cl_context(click_ctx):
+    """The OpenCL context of the device the group's ``--device`` chose (the default one when none)."""
+    from clmatcap.opencl.device import get_context
+
+    obj = click_ctx.find_root().obj or {}
+    return get_context(obj.get("device"))
+
+
+#: The decomposition a command reads: its JSON sidecar.
+sidecar_argument = click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
+
+
+def output_option(help: str, *, folder: bool = False, required: bool = True, dest: str | None = None):
+    """The ``-o/--output`` option: a file (or, with ``folder``, a folder) to write, described by ``help``."""
+    kind = (
+        click.Path(path_type=Path, file_okay=False) if folder else click.Path(path_type=Path, dir_okay=False)
+    )
+    names = ("-o", "--output") + ((dest,) if dest else ())
+    return click.option(*names, type=kind, required=required, default=None, help=help)
+
+
+def size_option(high: int, help: str, *, low: int = 8, default: int | None = None, dest: str | None = None):
+    """The ``--size`` option: a side in pixels within ``low..high``, described by ``help``."""
+    names = ("--size",) + ((dest,) if dest else ())
+    return click.option(
+        *names, type=click.IntRange(low, high), default=default, show_default=default is not None, help=help
+    )
+
+
+def edit_options(rotate_help: str, edit_help: str):
+    """The ``--rotate AXIS=DEG`` (repeatable) and ``--edit FILE`` options, each with its command's help.
+
+    They reach the command as ``rotations`` and ``edit_file``; :func:`edit_list` turns them into edits.
+    """
+    rotate = click.option("--rotate", "rotations", multiple=True, metavar="AXIS=DEG", help=rotate_help)
+    edit = click.option(
+        "--edit",
+        "edit_file",
+        type=click.Path(path_type=Path, dir_okay=False, exists=True),
+        default=None,
+        help=edit_help,
+    )
+
+    def decorate(command):
+        return rotate(edit(command))
+
+    return decorate
 
 
 def set_pixel_budget(click_ctx, _param, value):
@@ -218,6 +268,31 @@ def decomposition_options(command):
     for option in reversed(options):
         command = option(command)
     return command
+
+
+def load_for_edit(click_ctx, sidecar, edit_file, rotations):
+    """The edits, the decomposition and the OpenCL context a ``--edit``/``--rotate`` command works on.
+
+    The edits are checked and the sidecar read before any device is opened: a wrong file (an image, a
+    hostile sidecar) is one InputError line naming it, which FriendlyGroup prints.
+
+    Returns
+    -------
+    edits : list
+        From :func:`edit_list`.
+    appearance : clmatcap.edit.appearance.Appearance
+        The decomposition.
+    cl_ctx : pyopencl.Context
+        From :func:`cl_context`.
+    base_dir : pathlib.Path or None
+        The folder file names in the edit file are relative to.
+    """
+    from clmatcap.edit.appearance import Appearance
+
+    edits = edit_list(edit_file, rotations)
+    appearance = Appearance.load(sidecar)
+    base_dir = edit_file.parent if edit_file is not None else None
+    return edits, appearance, cl_context(click_ctx), base_dir
 
 
 def edit_list(edit_file, rotations) -> list:

@@ -7,13 +7,8 @@ from pathlib import Path
 
 import click
 
+from clmatcap.cli.params import cl_context
 from clmatcap.settings import CHOICES
-
-
-def _context(click_ctx):
-    from clmatcap.opencl.device import get_context
-
-    return get_context(click_ctx.obj["device"])
 
 
 @click.command()
@@ -80,7 +75,7 @@ def bench(click_ctx, files, sizes, classes, art, repeats, opening, as_json):
             f"unknown class {', '.join(unknown)} (choose from {', '.join(CLASSES)})", param_hint="--classes"
         )
     result = run_bench(
-        _context(click_ctx),
+        cl_context(click_ctx),
         files=list(files),
         sizes=size_list,
         classes=class_list,

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import click
 
+from clmatcap.cli.params import cl_context, output_option, sidecar_argument, size_option
+
 log = logging.getLogger(__name__)
 
 
@@ -41,21 +43,11 @@ LEVELS_OPTION = click.option(
 )
 
 
-def _cl_context(click_ctx):
-    from clmatcap.opencl.device import get_context
-
-    obj = click_ctx.find_root().obj or {}
-    return get_context(obj.get("device"))
-
-
 @click.command("export-web")
-@click.argument("sidecar", type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, file_okay=False),
-    required=True,
-    help="Folder to write NAME.web.json, NAME.{low,high}.exr, clmatcap.glsl and clmatcap-material.js.",
+@sidecar_argument
+@output_option(
+    "Folder to write NAME.web.json, NAME.{low,high}.exr, clmatcap.glsl and clmatcap-material.js.",
+    folder=True,
 )
 @LEVELS_OPTION
 @click.option(
@@ -68,26 +60,14 @@ def export_web(click_ctx, sidecar, output, levels, demo):
     from clmatcap.export.web import export_web as write_web
 
     Appearance.load(sidecar)  # a wrong file is one InputError line before any device is opened
-    for path in write_web(_cl_context(click_ctx), sidecar, output, levels=levels, demo=demo):
+    for path in write_web(cl_context(click_ctx), sidecar, output, levels=levels, demo=demo):
         click.echo(str(path))
 
 
 @click.command()
 @click.argument("sidecars", nargs=-1, required=True, type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "-o",
-    "--output",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=None,
-    help="HTML page to write.  Default: NAME.view.html beside the first sidecar.",
-)
-@click.option(
-    "--size",
-    type=click.IntRange(8, 4096),
-    default=512,
-    show_default=True,
-    help="Canvas side in pixels.",
-)
+@output_option("HTML page to write.  Default: NAME.view.html beside the first sidecar.", required=False)
+@size_option(4096, "Canvas side in pixels.", default=512)
 @LEVELS_OPTION
 @click.option("--serve", is_flag=True, help="Also serve the page on http://127.0.0.1:PORT/ until Ctrl-C.")
 @click.option(
@@ -115,7 +95,7 @@ def view(click_ctx, sidecars, output, size, levels, serve, port):
         first = sidecars[0]
         stem = first.name[:-5] if first.name.endswith(".json") else first.stem
         output = first.with_name(f"{stem}.view.html")
-    page = write_page(_cl_context(click_ctx), sidecars, output, levels=levels, size=size)
+    page = write_page(cl_context(click_ctx), sidecars, output, levels=levels, size=size)
     click.echo(str(page))
     if serve:
         server = serve_page(page, port=port)

@@ -138,6 +138,15 @@ def window_ladder(
     return np.geomspace(smallest, largest, count)
 
 
+def _by_signal(signal: str, value, derivative):
+    """``value`` or ``derivative``, as ``signal`` ("value" or "derivative") names."""
+    if signal == "value":
+        return value
+    if signal == "derivative":
+        return derivative
+    raise ValueError(f"unknown signal {signal!r}; expected one of {SIGNALS}")
+
+
 @dataclass
 class Signatures:
     """Variance signatures of a list of pixels, for both signals.
@@ -165,11 +174,7 @@ class Signatures:
 
     def centres(self, signal: str) -> np.ndarray:
         """The centroid offsets (P, K) of ``signal`` ("value" or "derivative")."""
-        if signal == "value":
-            return self.value_centre
-        if signal == "derivative":
-            return self.derivative_centre
-        raise ValueError(f"unknown signal {signal!r}; expected one of {SIGNALS}")
+        return _by_signal(signal, self.value_centre, self.derivative_centre)
 
     def subset(self, keep: np.ndarray) -> Signatures:
         """The signatures of the pixels selected by ``keep`` (a mask or index array)."""
@@ -192,11 +197,7 @@ class Signatures:
 
     def curves(self, signal: str) -> np.ndarray:
         """The corrected variance curves (P, K) of ``signal`` ("value" or "derivative")."""
-        if signal == "value":
-            return self.value
-        if signal == "derivative":
-            return self.derivative
-        raise ValueError(f"unknown signal {signal!r}; expected one of {SIGNALS}")
+        return _by_signal(signal, self.value, self.derivative)
 
 
 def _check_pixels(pixels, disk: Disk) -> np.ndarray:

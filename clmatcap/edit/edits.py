@@ -213,6 +213,14 @@ def parse_rotate(spec: str) -> dict:
     return {"op": "rotate", "axis": parsed, "degrees": degrees, "component": "both"}
 
 
+def _colorspace(e: _Edit, default: str) -> str:
+    """The edit's image ``colorspace`` field: 'data' or 'srgb' (``default`` when absent)."""
+    colorspace = e.data.get("colorspace", default)
+    if colorspace not in ("data", "srgb"):
+        e.fail("colorspace", f"must be 'data' or 'srgb', got {colorspace!r}")
+    return colorspace
+
+
 def _read_image(path: Path, colorspace: str, *, alpha: bool = False) -> np.ndarray:
     """RGB (and straight alpha when asked and present) of an image file, linear if ``colorspace`` is srgb."""
     from clmatcap.io.images import read_exr, srgb_decode
@@ -321,10 +329,7 @@ def _paint(e: _Edit, layer: Layer, _ctx, _base) -> Layer:
 def _light(e: _Edit, layer: Layer, ctx, base: Path) -> Layer:
     from clmatcap.edit.paint import place_bitmap
 
-    colorspace = e.data.get("colorspace", "srgb")
-    if colorspace not in ("data", "srgb"):
-        e.fail("colorspace", f"must be 'data' or 'srgb', got {colorspace!r}")
-    image = _read_image(e.path("image", base), colorspace, alpha=True)
+    image = _read_image(e.path("image", base), _colorspace(e, "srgb"), alpha=True)
     layer.pmap = np.asarray(
         place_bitmap(
             layer.pmap,
@@ -340,10 +345,7 @@ def _light(e: _Edit, layer: Layer, ctx, base: Path) -> Layer:
 
 
 def _texture(e: _Edit, layer: Layer, _ctx, base: Path) -> Layer:
-    colorspace = e.data.get("colorspace", "data")
-    if colorspace not in ("data", "srgb"):
-        e.fail("colorspace", f"must be 'data' or 'srgb', got {colorspace!r}")
-    layer.textures = [*layer.textures, _read_image(e.path("image", base), colorspace)]
+    layer.textures = [*layer.textures, _read_image(e.path("image", base), _colorspace(e, "data"))]
     return layer
 
 

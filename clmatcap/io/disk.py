@@ -469,8 +469,11 @@ def _judge(fg: np.ndarray, scale: int, circle, inscribed: Disk, kind: str) -> tu
     return "accept", support, f"{where} seen on {support:.0%} of its edge"
 
 
-def _fit_and_polish(x, y, inscribed: Disk, scale: int, polish):
-    """Coarse robust fit of boundary points (full-resolution units), then the polished refit."""
+def _fit_and_polish(x, y, inscribed: Disk, scale: int, rays: _Rays, distance, *, level, min_contrast):
+    """Coarse robust fit of boundary points (full-resolution units), then the refit of its :func:`_polish`.
+
+    ``rays``, ``distance``, ``level`` and ``min_contrast`` are passed on to :func:`_polish`.
+    """
     rin = inscribed.r
     fit = fit_circle(
         x, y, min_radius=MIN_RADIUS_FRACTION * rin, max_radius=rin + SNAP_PX, tolerance=max(1.5, 0.75 * scale)
@@ -478,7 +481,9 @@ def _fit_and_polish(x, y, inscribed: Disk, scale: int, polish):
     if fit is None:
         return None
     cx, cy, r, _ = fit
-    px, py, n_rays = polish(cx, cy, r, max(2.0, float(scale)))
+    px, py, n_rays = _polish(
+        rays, cx, cy, r, distance, level=level, min_contrast=min_contrast, window=max(2.0, float(scale))
+    )
     if px.size >= max(16, 0.25 * n_rays):
         refit = fit_circle(px, py, min_radius=0.9 * r - 3, max_radius=1.1 * r + 3, tolerance=1.0)
         if refit is not None:
@@ -637,9 +642,10 @@ def detect_disk(  # noqa: C901
                 y * scale,
                 inscribed,
                 scale,
-                lambda cx, cy, r, win: _polish(
-                    rays, cx, cy, r, lambda v: (v[0], v[0]), level=0.5, min_contrast=0.5, window=win
-                ),
+                rays,
+                lambda v: (v[0], v[0]),
+                level=0.5,
+                min_contrast=0.5,
             )
             if circle is not None:
                 verdict, support, reason = _judge(fg, scale, circle, inscribed, "alpha")
@@ -681,13 +687,7 @@ def detect_disk(  # noqa: C901
 
             x, y = _boundary_points(fg)
             circle = _fit_and_polish(
-                x * scale,
-                y * scale,
-                inscribed,
-                scale,
-                lambda cx, cy, r, win: _polish(
-                    rays, cx, cy, r, distance, level=None, min_contrast=tau, window=win
-                ),
+                x * scale, y * scale, inscribed, scale, rays, distance, level=None, min_contrast=tau
             )
             if circle is None:
                 reasons.append("background: no circular edge")
