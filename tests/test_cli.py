@@ -305,10 +305,11 @@ def test_plot_without_matplotlib_is_one_line_exit_2(tmp_path, monkeypatch):
 def test_pixel_budget_is_checked_from_the_header(tmp_path):
     import OpenImageIO as oiio
 
-    # A 1x1 data window in a 4000² display window: a few hundred bytes that asked for gigabytes.
+    # A 1x1 data window in a display window just over the default budget: a few hundred bytes that ask
+    # for gigabytes (the same holds for any larger window; this one keeps the raised-budget run short).
     path = tmp_path / "bomb.exr"
     spec = oiio.ImageSpec(1, 1, 3, "half")
-    spec.full_width = spec.full_height = 4000
+    spec.full_width = spec.full_height = 2100
     out = oiio.ImageOutput.create(str(path))
     assert out.open(str(path), spec)
     out.write_image(np.ones((1, 1, 3), np.float32))
@@ -316,13 +317,13 @@ def test_pixel_budget_is_checked_from_the_header(tmp_path):
     assert path.stat().st_size < 2000
     code, _, err = run("estimate", str(path))
     line = _one_error_line(err)
-    assert code == 1 and "display window is 4000x4000" in line and "--max-pixels" in line
+    assert code == 1 and "display window is 2100x2100" in line and "--max-pixels" in line
     from clmatcap.io.images import read_matcap
 
     with pytest.raises(Exception, match="pixel budget"):
         read_matcap(path)
     # raised, the budget lets it through to the next check (the 1x1 data holds no sphere)
-    code, _, err = run("--max-pixels", "20000000", "estimate", str(path))
+    code, _, err = run("--max-pixels", "5000000", "estimate", str(path))
     assert "pixel budget" not in err
     assert "CLMATCAP_MAX_PIXELS" not in os.environ  # restored after the command
 
