@@ -159,13 +159,29 @@ def hyper_side(columns: int, rows: int) -> int:
     return max(HYPER_MIN, int(round((columns * rows) ** 0.25)))
 
 
-@functools.lru_cache(maxsize=2)  # a 4096² layout holds about 0.7 GB
+#: Layouts of images of more pixels than this are built for each file and not
+#: kept: a 4096² layout holds about 0.7 GB, room the map stages after the
+#: separation need (building one takes a few seconds, against minutes for the file).
+CACHE_MAX_PIXELS = 2048 * 2048
+
+
 def disk_geometry(disk: Disk, block: int = BLOCK) -> DiskGeometry:
     """Block-major layout of a disk's pixels with block and super-block cones.
 
-    Cached: it depends on the disk only, so a library of same-size MatCaps
-    computes it once.
+    Cached up to :data:`CACHE_MAX_PIXELS` image pixels: it depends on the disk
+    only, so a library of same-size MatCaps computes it once.
     """
+    if disk.width * disk.height > CACHE_MAX_PIXELS:
+        return _layout(disk, block)
+    return _cached_layout(disk, block)
+
+
+def is_cached(geo: DiskGeometry) -> bool:
+    """Whether ``geo`` is kept between files (so its device copies are worth keeping too)."""
+    return geo.shape[0] * geo.shape[1] <= CACHE_MAX_PIXELS
+
+
+def _layout(disk: Disk, block: int) -> DiskGeometry:
     if block not in BLOCK_SIDES:
         raise ValueError(f"block side must be one of {BLOCK_SIDES}, got {block}")
     normals, mask = disk_normals(disk)  # cached: the other stages ask for them too
@@ -221,3 +237,6 @@ def disk_geometry(disk: Disk, block: int = BLOCK) -> DiskGeometry:
         hcone=hcone,
         hcone_cs=hcone_cs,
     )
+
+
+_cached_layout = functools.lru_cache(maxsize=2)(_layout)

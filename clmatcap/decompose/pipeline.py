@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -77,12 +76,11 @@ Box = tuple[int, int, int, int]
 # widens a lobe by (σ/r)² rad², which the estimate takes off again.
 JPEG_SIGMA_PX = 0.7
 
-#: Maps of more texels than this (2·S², i.e. S > 2048) are made one component after
+#: Maps of more texels than this (2·S², i.e. S > 1024) are made one component after
 #: the other instead of side by side: each component's unwarp and blind-spot fill
-#: needs several times its map's size at once, and a 4096² MatCap's two together
-#: would pass 4 GB.  Smaller maps gain the second core.  The two maps' EXRs are
-#: written one after the other above the same size.
-SERIAL_MAP_TEXELS = 2 * 2048 * 2048
+#: needs several times its map's size at once (a 2048² MatCap peaks at 1.5 GB so,
+#: 1.9 GB side by side, in the same time on 2 cores).  Smaller maps gain the second core.
+SERIAL_MAP_TEXELS = 2 * 1024 * 1024
 
 
 @dataclass
@@ -783,16 +781,7 @@ def write_outputs(dec: Decomposition, outdir: str | Path, stem: str, *, keep_lay
         sidecar["timings_s"] = {k: round(float(v), 6) for k, v in dec.timings_s.items()}
 
     maps = {c.name: c.pmap for c in dec.components}
-    writer = write_exr
-    if max(m.shape[0] * m.shape[1] for m in maps.values()) > SERIAL_MAP_TEXELS:
-        # Big maps: the EXRs compress one after the other, bounding the encoder's buffers.
-        lock = threading.Lock()
-
-        def writer(*args, **kwargs):
-            with lock:
-                write_exr(*args, **kwargs)
-
-    sidecar = write_set(outdir, stem, dec.sidecar(stem), maps, writer, before_sidecar=timed)
+    sidecar = write_set(outdir, stem, dec.sidecar(stem), maps, write_exr, before_sidecar=timed)
     log.info(
         "%s: wrote %s.{low,high}.exr and %s.json in %s (%.2f s)",
         dec.matcap.path,

@@ -46,7 +46,7 @@ import numpy as np
 import pyopencl as cl
 
 from clmatcap.conventions import Disk, luminance
-from clmatcap.decompose.blocks import BLOCK, BLOCK_SIDES, DiskGeometry, disk_geometry
+from clmatcap.decompose.blocks import BLOCK, BLOCK_SIDES, DiskGeometry, disk_geometry, is_cached
 from clmatcap.decompose.trust import (
     AA_RATIO,
     AA_RATIO_MAPS,
@@ -87,7 +87,7 @@ class Morphology:
         self._buffers: dict[str, cl.Buffer] = {}
         self.last_candidate_fraction = float("nan")
         self.last_work: dict[str, float] = {}  # fractions of block pairs: listed, tested, evaluated
-        self._cap_hint: dict[int, int] = {}  # by id of the (cached) geometry
+        self._cap_hint: dict[tuple, int] = {}  # by disk layout (_hint_key)
 
     def _buffer(self, array: np.ndarray) -> cl.Buffer:
         return cl.Buffer(
@@ -117,6 +117,11 @@ class Morphology:
             }
             self._geometry_key = geo
         return self._buffers
+
+    def forget(self) -> None:
+        """Drop the device copies of the current layout (one not kept between files)."""
+        self._buffers = {}
+        self._geometry_key = None
 
     def apply(self, op: str, values: np.ndarray, geo: DiskGeometry, *, method: str = "blocks") -> np.ndarray:
         """Erode or dilate compact values (3, m) ≥ 0; returns (3, m) float32."""
@@ -267,7 +272,7 @@ class Morphology:
         work_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, work.nbytes)
         # Start from the longest list this disk needed before (the erosion's
         # dilation tells the opening's), so a chunk rarely runs twice.
-        cap = min(nblocks, max(INITIAL_CAP, self._cap_hint.get(id(geo), 0)))
+        cap = min(nblocks, max(INITIAL_CAP, self._cap_hint.get(_hint_key(geo), 0)))
         room = max(CANDIDATE_SLAB_BYTES // 4, cap)
         candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
         t0 = 0
@@ -308,7 +313,7 @@ class Morphology:
             longest = int(chunk.max())
             if longest > cap:  # some block keeps more candidates: run the chunk again with room for it
                 cap = longest
-                self._cap_hint[id(geo)] = cap
+                self._cap_hint[_hint_key(geo)] = cap
                 if cap > room:
                     room = cap
                     candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
@@ -354,6 +359,11 @@ class Morphology:
 
 
 _local = threading.local()
+
+
+def _hint_key(geo: DiskGeometry) -> tuple:
+    """What names a disk layout across files, whether or not the layout itself is kept."""
+    return geo.shape, geo.block, geo.nblocks
 
 
 def _morphology(ctx: cl.Context, block: int = BLOCK) -> Morphology:
@@ -443,6 +453,8 @@ def separate(
         eroded_p = geo.padded(eroded_c)
         low_p = geo.padded(morph.apply("dilate", eroded_c, geo, method=method))
     del source_p
+    if not is_cached(geo):
+        morph.forget()  # a big layout's device copies go with it
     t2 = time.perf_counter()
     low = geo.scatter(low_p)
     del low_p

@@ -865,9 +865,10 @@ def write_exr(
     if a.shape[2] != len(channels):
         raise ValueError(f"{path}: image has {a.shape[2]} channels but {len(channels)} names were given")
     a = np.ascontiguousarray(a, dtype=np.float32)
-    if not np.all(np.isfinite(a)):
+    finite, peak = _finite_peak(a)
+    if not finite:
         raise ValueError(f"{path}: image holds NaN or infinite values")
-    if pixel_type == "half" and np.abs(a).max() > _HALF_MAX:
+    if pixel_type == "half" and peak > _HALF_MAX:
         log.warning("%s: values beyond the half-float range (%g) clipped", path, _HALF_MAX)
         a = np.clip(a, -_HALF_MAX, _HALF_MAX)
     h, w, c = a.shape
@@ -879,6 +880,27 @@ def write_exr(
     for name, value in (attributes or {}).items():
         _set_attribute(spec, str(name), value)
     _write_named(path, lambda tmp: _oiio_write(tmp, path, spec, a))
+
+
+#: :func:`write_exr` checks its image in bands of rows of about this many bytes.
+CHECK_BAND_BYTES = 16 << 20
+
+
+def _finite_peak(a: np.ndarray, rows_bytes: int | None = None) -> tuple[bool, float]:
+    """Whether ``a`` (H, W, C) is all finite, and its largest magnitude (when it is).
+
+    Read in bands of rows of about ``rows_bytes`` (default :data:`CHECK_BAND_BYTES`),
+    so that checking a big map allocates no full-size temporaries.
+    """
+    rows_bytes = CHECK_BAND_BYTES if rows_bytes is None else rows_bytes
+    step = max(1, rows_bytes // max(1, a[:1].nbytes))
+    peak = 0.0
+    for y in range(0, a.shape[0], step):
+        band = a[y : y + step]
+        if not np.isfinite(band).all():
+            return False, float("nan")
+        peak = max(peak, float(np.abs(band).max()))
+    return True, peak
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray, *, colorspace: str = "srgb") -> None:
