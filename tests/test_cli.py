@@ -302,28 +302,36 @@ def test_plot_without_matplotlib_is_one_line_exit_2(tmp_path, monkeypatch):
     assert not (tmp_path / "p.png").exists()
 
 
-def test_pixel_budget_is_checked_from_the_header(tmp_path):
+def _header_bomb(path, side):
+    """A 1x1 data window in a side² display window: a few hundred bytes that ask for side² pixels."""
     import OpenImageIO as oiio
 
-    # A 1x1 data window in a display window just over the default budget: a few hundred bytes that ask
-    # for gigabytes (the same holds for any larger window; this one keeps the raised-budget run short).
-    path = tmp_path / "bomb.exr"
     spec = oiio.ImageSpec(1, 1, 3, "half")
-    spec.full_width = spec.full_height = 2100
+    spec.full_width = spec.full_height = side
     out = oiio.ImageOutput.create(str(path))
     assert out.open(str(path), spec)
     out.write_image(np.ones((1, 1, 3), np.float32))
     out.close()
     assert path.stat().st_size < 2000
+    return path
+
+
+def test_pixel_budget_is_checked_from_the_header(tmp_path):
+    # over the default budget (4096²): refused from the header, before any allocation
+    path = _header_bomb(tmp_path / "bomb.exr", 4100)
     code, _, err = run("estimate", str(path))
     line = _one_error_line(err)
-    assert code == 1 and "display window is 2100x2100" in line and "--max-pixels" in line
+    assert code == 1 and "display window is 4100x4100" in line and "--max-pixels" in line
     from clmatcap.io.images import read_matcap
 
     with pytest.raises(Exception, match="pixel budget"):
         read_matcap(path)
-    # raised, the budget lets it through to the next check (the 1x1 data holds no sphere)
-    code, _, err = run("--max-pixels", "5000000", "estimate", str(path))
+    # a lowered budget refuses a smaller window; raised, it lets it through to the next check
+    # (the 1x1 data holds no sphere)
+    small = _header_bomb(tmp_path / "small.exr", 1100)
+    code, _, err = run("--max-pixels", "1000000", "estimate", str(small))
+    assert code == 1 and "display window is 1100x1100" in _one_error_line(err)
+    code, _, err = run("--max-pixels", "2000000", "estimate", str(small))
     assert "pixel budget" not in err
     assert "CLMATCAP_MAX_PIXELS" not in os.environ  # restored after the command
 

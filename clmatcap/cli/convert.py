@@ -36,8 +36,9 @@ log = logging.getLogger(__name__)
 
 #: Memory of a worker before any image (measured: the interpreter, OpenCL, compiled kernels).
 WORKER_BASE_BYTES = 200 * 2**20
-#: Memory per input pixel of a conversion (measured peak RSS: 256² 211 MB, 512² 335 MB, 1024² 772 MB).
-WORKER_BYTES_PER_PIXEL = 560
+#: Memory per input pixel of a conversion, an upper bound (measured peak RSS above the base: 445-447
+#: bytes per pixel at 1024², 255-331 at 2048², 280 at 3072² and 4096²).
+WORKER_BYTES_PER_PIXEL = 450
 
 SETTING_OPTIONS = (
     "opening",

@@ -149,8 +149,8 @@ def max_pixels_option(command):
         callback=set_pixel_budget,
         metavar="N",
         help="Refuse images whose data or display window holds more than N pixels, checked from the "
-        "header before any pixel is read (default 4194304 = 2048²; a worker needs about 200 MB + "
-        "550 bytes per pixel).",
+        "header before any pixel is read (default 16777216 = 4096²; a worker needs about 200 MB + "
+        "at most 450 bytes per pixel).",
     )(command)
 
 

@@ -70,10 +70,11 @@ MIN_DISK_RADIUS = 8.0
 #: A given disk may overhang the frame by this much (rounding of measured values).
 DISK_FIT_TOLERANCE_PX = 0.5
 
-#: Pixel budget when none is given: the largest data or display window read (2048² px).  A worker's
-#: memory is about 200 MB plus 550 bytes per input pixel (measured on the convert pipeline), so
-#: this default bounds one worker near 2.5 GB; ``--max-pixels`` (or :data:`MAX_PIXELS_ENV`) raises it.
-DEFAULT_MAX_PIXELS = 1 << 22
+#: Pixel budget when none is given: the largest data or display window read (4096² px).  A worker's
+#: memory is about 200 MB plus at most 450 bytes per input pixel (peak RSS of ``convert``, 1024² to
+#: 4096²; about 280 from 3072² up), so a 4096² MatCap peaks near 4.8 GB; ``--max-pixels`` (or
+#: :data:`MAX_PIXELS_ENV`) raises or lowers it.
+DEFAULT_MAX_PIXELS = 1 << 24
 #: Environment variable holding the pixel budget (inherited by worker processes).
 MAX_PIXELS_ENV = "CLMATCAP_MAX_PIXELS"
 #: Largest map clmatcap writes (2S x S with S = 8192): reading its own maps never needs more.
