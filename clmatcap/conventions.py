@@ -70,9 +70,17 @@ def disk_uv(disk: Disk) -> tuple[np.ndarray, np.ndarray]:
     return np.broadcast_to(u, (disk.height, disk.width)), np.broadcast_to(v, (disk.height, disk.width))
 
 
+@functools.lru_cache(maxsize=8)
 def disk_mask(disk: Disk) -> np.ndarray:
-    """True on the pixels that belong to the disk (read-only, cached per disk)."""
-    return disk_normals(disk)[1]
+    """True on the pixels that belong to the disk, u² + v² < 1 (read-only, cached per disk).
+
+    Computed on its own, as :func:`uv_normal` decides it, so that asking for
+    the mask does not make and cache the float64 normals (400 MiB at 4096²).
+    """
+    u, v = disk_uv(disk)
+    mask = u * u + v * v < 1.0
+    mask.flags.writeable = False
+    return mask
 
 
 @functools.lru_cache(maxsize=8)

@@ -96,6 +96,25 @@ def test_uv_normal_is_unit_inside_and_zero_outside():
     np.testing.assert_array_equal(mask, want_mask)
 
 
+@pytest.mark.parametrize(
+    "disk",
+    [
+        Disk.inscribed(40, 40),
+        Disk(12.2, 9.9, 8.4, 25, 20),
+        Disk(30.0, 7.5, 11.3, 41, 17),
+        Disk(3.0, 40.0, 25.0, 33, 61),
+    ],
+)
+def test_disk_mask_is_the_normals_mask_without_making_the_normals(disk):
+    before = conventions.disk_normals.cache_info()
+    mask = conventions.disk_mask(disk)
+    assert conventions.disk_normals.cache_info().misses == before.misses  # no normals made for a mask
+    assert mask.shape == (disk.height, disk.width) and mask.dtype == bool and not mask.flags.writeable
+    np.testing.assert_array_equal(mask, conventions.uv_normal(*conventions.disk_uv(disk))[1])
+    np.testing.assert_array_equal(mask, conventions.disk_normals(disk)[1])
+    assert conventions.disk_mask(disk) is mask
+
+
 def test_half_texel_directions_extend_the_map_past_its_border():
     size = 12
     j, i = np.mgrid[0:size, 0 : 2 * size]

@@ -200,3 +200,42 @@ def test_disc_sampler_is_kept_by_its_key():
     assert again is first
     other = inpaint._disc_sampler(("test-sampler-key", 300), x, y, 32, 21.0)
     assert other is not first and other[1] == first[1] + 1
+
+
+def test_disc_sampler_built_in_slices_is_the_one_shot_matrix(monkeypatch):
+    rng = np.random.default_rng(9)
+    x, y = rng.uniform(-25, 25, 1001), rng.uniform(-25, 25, 1001)
+    whole = inpaint._make_sampler(x, y, 36, 25.0)[2]
+    monkeypatch.setattr(inpaint, "_SAMPLER_CHUNK", 64)  # slices that do not divide the points
+    sliced = inpaint._make_sampler(x, y, 36, 25.0)[2]
+    assert whole.data.dtype == np.float32 and whole.indices.dtype == np.int32
+    assert whole.indptr.dtype == np.int32
+    for name in ("data", "indices", "indptr"):
+        np.testing.assert_array_equal(getattr(sliced, name), getattr(whole, name))
+    # the reference construction: the four taps of each point, tap by tap in float64
+    angles, n_r = inpaint._make_sampler(x, y, 36, 25.0)[:2]
+    rho = np.clip(np.hypot(x, y) / 25.0, 0.0, 1.0) * (n_r - 1)
+    u = (((np.arctan2(y, x) + np.pi) / (2 * np.pi) - 0.5 / 36) % 1.0) * angles
+    r0, u0 = np.minimum(rho.astype(int), n_r - 2), np.minimum(u.astype(int), angles - 1)
+    base = r0 * (angles + 1) + u0
+    want = np.stack([base, base + 1, base + angles + 1, base + angles + 2], axis=1).reshape(-1)
+    np.testing.assert_array_equal(whole.indices, want)
+
+
+def test_disc_sampler_cache_is_bounded_by_bytes(monkeypatch):
+    rng = np.random.default_rng(10)
+    x, y = rng.uniform(-20, 20, 500), rng.uniform(-20, 20, 500)
+    one = inpaint._sampler_bytes(inpaint._make_sampler(x, y, 32, 20.0))
+    monkeypatch.setattr(inpaint, "_samplers", type(inpaint._samplers)())
+    monkeypatch.setattr(inpaint, "_SAMPLER_BYTES", 2 * one + one // 2)  # room for two
+    first = inpaint._disc_sampler(("bytes-a", 500), x, y, 32, 20.0)
+    inpaint._disc_sampler(("bytes-b", 500), x, y, 32, 20.0)
+    assert inpaint._disc_sampler(("bytes-a", 500), x, y, 32, 20.0) is first
+    inpaint._disc_sampler(("bytes-c", 500), x, y, 32, 20.0)  # evicts the least recently used, b
+    assert len(inpaint._samplers) == 2
+    assert [entry[0][0] for entry in inpaint._samplers] == ["bytes-a", "bytes-c"]
+    # a sampler over the whole budget is built and returned, but not kept
+    monkeypatch.setattr(inpaint, "_SAMPLER_BYTES", one - 1)
+    big = inpaint._disc_sampler(("bytes-d", 500), x, y, 32, 20.0)
+    assert big[2].shape == first[2].shape
+    assert all(entry[0][0] != "bytes-d" for entry in inpaint._samplers)

@@ -291,3 +291,18 @@ def test_auto_takes_the_closed_form_for_large_discs(monkeypatch):
     assert not calls and np.isfinite(filled).all()
     # the fill of a linear function of the direction stays within its boundary range
     assert filled[~known].min() >= 0.25 - 1e-6 and filled[~known].max() <= 0.75 + 1e-6
+
+
+@pytest.mark.parametrize("front_only", [False, True])
+def test_overwrite_fills_the_callers_map_in_place_with_the_same_values(front_only):
+    size = 96  # µ = 0: the closed form; front_only: the back half is reached from the front first
+    directions = conventions.paraboloid_directions(size)
+    known = directions[..., 2] > (0.3 if front_only else 0.0)
+    pmap = np.where(known[..., None], 0.5 + 0.25 * directions, 0.0).astype(np.float32)
+    untouched = pmap.copy()
+    copied = inpaint_blind_spot(pmap, known, size=size)
+    np.testing.assert_array_equal(pmap, untouched)  # the default leaves the caller's map alone
+    assert not np.shares_memory(copied, pmap)
+    in_place = inpaint_blind_spot(pmap, known, size=size, overwrite=True)
+    assert in_place is pmap
+    np.testing.assert_array_equal(in_place, copied)

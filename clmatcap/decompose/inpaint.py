@@ -63,7 +63,7 @@ the front half (guard-band corners whose direction lies in the blind spot, and
 lookups that missed the disk's rim) take the bilinear sample of the inpainted
 back half at their direction, so the map is seamless across the halves.
 
-One module for the fill (about 720 lines): the Poisson solve, its guidance and
+One module for the fill (about 760 lines): the Poisson solve, its guidance and
 the closed form for large discs share their boundary tables and caches.
 """
 
@@ -493,7 +493,15 @@ def _mode_profiles(k: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 _samplers: OrderedDict = OrderedDict()
-_SAMPLERS = 8
+# A budget in bytes, not entries: a 4096² blind spot's sampler (~0.5 GB) is rebuilt rather than kept.
+_SAMPLER_BYTES = 256 << 20
+# Points per slice while building a sampler: bounds its float64 temporaries to a few tens of MB.
+_SAMPLER_CHUNK = 1 << 20
+
+
+def _sampler_bytes(made: tuple) -> int:
+    matrix = made[2]
+    return int(matrix.data.nbytes + matrix.indices.nbytes + matrix.indptr.nbytes)
 
 
 def _disc_sampler(key: tuple, x: np.ndarray, y: np.ndarray, bins: int, radius: float):
@@ -501,7 +509,8 @@ def _disc_sampler(key: tuple, x: np.ndarray, y: np.ndarray, bins: int, radius: f
     (S, µ and the disk), so a library of same-size MatCaps computes it once.
 
     ``key`` names the points (x, y); it and the grid's size key the cache, so
-    the points themselves are neither copied nor hashed on a hit.
+    the points themselves are neither copied nor hashed on a hit.  The cache
+    holds at most ``_SAMPLER_BYTES``; a sampler larger than that is not kept.
     """
     entry = (key, bins, radius)
     with _cache_lock:
@@ -510,37 +519,56 @@ def _disc_sampler(key: tuple, x: np.ndarray, y: np.ndarray, bins: int, radius: f
             _samplers.move_to_end(entry)
             return hit
     made = _make_sampler(x, y, bins, radius)
+    size = _sampler_bytes(made)
+    if size > _SAMPLER_BYTES:
+        return made
     with _cache_lock:
         _samplers[entry] = made
-        while len(_samplers) > _SAMPLERS:
+        while sum(_sampler_bytes(kept) for kept in _samplers.values()) > _SAMPLER_BYTES:
             _samplers.popitem(last=False)
     return made
 
 
 def _make_sampler(x: np.ndarray, y: np.ndarray, bins: int, radius: float):
-    """:func:`_disc_sampler` uncached: the polar grid's size and the (points × grid) tap matrix."""
+    """:func:`_disc_sampler` uncached: the polar grid's size and the (points × grid) tap matrix.
+
+    The four bilinear taps of each point form one row of a sparse (points ×
+    grid) matrix: one product gathers and weighs them, in the same order and
+    precision as summing the taps one by one.  The matrix is written straight
+    into its CSR arrays (float32 weights, int32 indices where they fit), a
+    slice of points at a time, so no int64 or float64 copy of all the taps exists.
+    """
     angles = scipy.fft.next_fast_len(bins)  # the polar grid may be finer than the table
     n_r = max(2, int(np.ceil(radius)) + 2)
-    rho = np.clip(np.hypot(x, y) / radius, 0.0, 1.0) * (n_r - 1)
-    # table bin k is centred at angle (k + .5) 2π/bins - π
-    u = (((np.arctan2(y, x) + np.pi) / (2 * np.pi) - 0.5 / bins) % 1.0) * angles
-    r0 = np.minimum(rho.astype(np.int64), n_r - 2)
-    u0 = np.minimum(u.astype(np.int64), angles - 1)
-    ar = (rho - r0).astype(np.float32)[:, None]
-    au = (u - u0).astype(np.float32)[:, None]
-    weights = ((1 - ar) * (1 - au), (1 - ar) * au, ar * (1 - au), ar * au)
-    base = r0 * (angles + 1) + u0
-    taps = (base, base + 1, base + angles + 1, base + angles + 2)
-    # The four bilinear taps as a sparse (points × grid) matrix: one product gathers and weighs
-    # them, in the same order and precision as summing the taps one by one.
     count = x.size
+    columns = n_r * (angles + 1)
+    index = np.int32 if max(4 * count, columns) < np.iinfo(np.int32).max else np.int64
+    data = np.empty((count, 4), np.float32)
+    indices = np.empty((count, 4), index)
+    for start in range(0, count, _SAMPLER_CHUNK):
+        part = slice(start, min(start + _SAMPLER_CHUNK, count))
+        xs, ys = x[part], y[part]
+        rho = np.clip(np.hypot(xs, ys) / radius, 0.0, 1.0) * (n_r - 1)
+        # table bin k is centred at angle (k + .5) 2π/bins - π
+        u = (((np.arctan2(ys, xs) + np.pi) / (2 * np.pi) - 0.5 / bins) % 1.0) * angles
+        r0 = np.minimum(rho.astype(np.int64), n_r - 2)
+        u0 = np.minimum(u.astype(np.int64), angles - 1)
+        ar = (rho - r0).astype(np.float32)
+        au = (u - u0).astype(np.float32)
+        block = data[part]
+        block[:, 0] = (1 - ar) * (1 - au)
+        block[:, 1] = (1 - ar) * au
+        block[:, 2] = ar * (1 - au)
+        block[:, 3] = ar * au
+        base = r0 * (angles + 1) + u0
+        taps = indices[part]
+        taps[:, 0] = base
+        taps[:, 1] = base + 1
+        taps[:, 2] = base + angles + 1
+        taps[:, 3] = base + angles + 2
     matrix = sp.csr_matrix(
-        (
-            np.concatenate(weights, axis=1).reshape(-1),
-            np.stack(taps, axis=1).reshape(-1),
-            np.arange(0, 4 * count + 1, 4),
-        ),
-        shape=(count, n_r * (angles + 1)),
+        (data.reshape(-1), indices.reshape(-1), np.arange(0, 4 * count + 1, 4, dtype=index)),
+        shape=(count, columns),
     )
     return angles, n_r, matrix
 
@@ -585,7 +613,9 @@ def _is_large_disc(uj: np.ndarray, ui: np.ndarray, centre: tuple[float, float]) 
     return count >= DISC_MIN_FILL * np.pi * reach**2
 
 
-def _reach_the_back(pmap: np.ndarray, known: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+def _reach_the_back(
+    pmap: np.ndarray, known: np.ndarray, size: int, *, overwrite: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """A blind spot that swallows the whole back half (small µ and a wide untrusted rim).
 
     The known texels then form a disc around +z on the front half.  Its
@@ -593,22 +623,24 @@ def _reach_the_back(pmap: np.ndarray, known: np.ndarray, size: int) -> tuple[np.
     radial guidance, at its simplest: constant along each radius), and the
     back half's guard band, which holds front directions, is looked up in
     the result; the back half then has a known ring again for the solve.
+    ``overwrite``: fill a float32 ``pmap`` in place rather than a copy.
     """
     front_known = known[:, :size]
     if not front_known.any():
         raise ValueError("inpaint_blind_spot: the map has no known texel")
-    j, i = np.mgrid[0:size, 0:size]
-    s = (i + 0.5) / size * 2.0 - 1.0
-    t = 1.0 - (j + 0.5) / size * 2.0
+    # a row of s and a column of t, broadcast: full float64 grids are 128 MiB each at 4096²
+    s = (np.arange(size, dtype=np.float64)[None, :] + 0.5) / size * 2.0 - 1.0
+    t = 1.0 - (np.arange(size, dtype=np.float64)[:, None] + 0.5) / size * 2.0
     rho = np.hypot(s, t)
     edge = float(rho[front_known].max())
     # Keep a texel inside the known disc, where bilinear taps are all known.
     inner = max(0.0, edge - 2.0 * (2.0 / size))
-    pmap = np.array(pmap, dtype=np.float32)
+    pmap = np.array(pmap, dtype=np.float32, copy=None if overwrite else True)
     known = known.copy()
     front = pmap[:, :size]
     out = ~front_known & (rho > 0)
     scale = np.minimum(1.0, inner / np.maximum(rho[out], 1e-12))
+    s, t = np.broadcast_to(s, out.shape), np.broadcast_to(t, out.shape)
     xs, ts = s[out] * scale, t[out] * scale
     front[out] = conventions.bilinear(front, (xs + 1.0) * 0.5 * size, (1.0 - ts) * 0.5 * size)
     known[:, :size] = True
@@ -627,7 +659,13 @@ def _reach_the_back(pmap: np.ndarray, known: np.ndarray, size: int) -> tuple[np.
 
 
 def inpaint_blind_spot(
-    pmap: np.ndarray, known: np.ndarray, *, size: int, tol: float = DEFAULT_TOL, method: str = "auto"
+    pmap: np.ndarray,
+    known: np.ndarray,
+    *,
+    size: int,
+    tol: float = DEFAULT_TOL,
+    method: str = "auto",
+    overwrite: bool = False,
 ) -> np.ndarray:
     """Fill the unknown texels of a dual paraboloid map (paper §4.2, Fig. 9 right).
 
@@ -646,6 +684,9 @@ def inpaint_blind_spot(
         closed-form solution on a disc (:func:`disc_fill`), which the large
         blind spots of small µ are (a cap z < -sin(µπ/2) around -z); ``auto``
         takes it for discs of at least ``DISC_MIN_TEXELS`` texels.
+    overwrite : bool
+        Fill a float32 ``pmap`` in place and return it, for a caller that
+        has no further use for the unfilled map (at 4096² a copy is 384 MiB).
 
     Returns
     -------
@@ -675,9 +716,10 @@ def inpaint_blind_spot(
         raise ValueError("inpaint_blind_spot: non-finite values on known texels")
     back_unknown = ~known[:, size:]
     if back_unknown.all():
-        pmap, known = _reach_the_back(pmap, known, size)
+        pmap, known = _reach_the_back(pmap, known, size, overwrite=overwrite)
         back_unknown = ~known[:, size:]
-    result = np.array(pmap, dtype=np.float32)
+        overwrite = True  # pmap is now this function's own float32 copy (or the caller's, as asked)
+    result = np.array(pmap, dtype=np.float32, copy=None if overwrite else True)
     np.copyto(result, 0.0, where=~known[..., None])
     if back_unknown.any():
         # Solve in the box of the blind spot and its ring; -z is the back half's centre.
@@ -692,7 +734,10 @@ def inpaint_blind_spot(
             # The closed form reads the boundary texels only: no float64 copy of the box.
             ring_mask, col, row, table = _boundary_table(box, unknown, centre)
             radius = float(np.median(table.table[:, 3]))
-            values = disc_fill(table, radius, col[ui], row[uj], 3, key=_mask_key(unknown) + (centre,))
+            x, y = col[ui], row[uj]
+            del uj, ui  # 200 MiB at 4096², not needed while the sampler is built
+            values = disc_fill(table, radius, x, y, 3, key=_mask_key(unknown) + (centre,))
+            del x, y
         elif method == "poisson":
             back = box.astype(np.float64)
             gx, gy, initial = radial_guidance(back, unknown, centre=centre)
@@ -702,7 +747,7 @@ def inpaint_blind_spot(
             raise ValueError(f"inpaint method must be auto, disc or poisson, got {method!r}")
         # The ring's values are float32 texels, so clipping in float32 clips exactly as in float64.
         ring = box[ring_mask]
-        box[unknown] = np.clip(values, ring.min(axis=0), ring.max(axis=0))
+        box[unknown] = np.clip(values, ring.min(axis=0), ring.max(axis=0), out=values)
     front_unknown = ~known[:, :size]
     if front_unknown.any():
         # The texel's direction, projected onto the back paraboloid whatever its sign of z

@@ -641,7 +641,7 @@ def decompose(
         del white  # Component.balanced makes it again on demand
         stage["unwarp"] = time.perf_counter() - t
         t = time.perf_counter()
-        filled = inpaint_blind_spot(pmap, known, size=size)
+        filled = inpaint_blind_spot(pmap, known, size=size, overwrite=True)
         del pmap
         stage["inpaint"] = time.perf_counter() - t
         return {"pmap": filled, "known": known, "timings": stage}

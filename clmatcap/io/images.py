@@ -72,7 +72,7 @@ DISK_FIT_TOLERANCE_PX = 0.5
 
 #: Pixel budget when none is given: the largest data or display window read (4096² px).  A worker's
 #: memory is about 200 MB plus at most 450 bytes per input pixel (peak RSS of ``convert``, 1024² to
-#: 4096²; about 280 from 3072² up), so a 4096² MatCap peaks near 4.8 GB; ``--max-pixels`` (or
+#: 4096²; about 280 from 3072² up), so a 4096² MatCap peaks near 3.5 GB; ``--max-pixels`` (or
 #: :data:`MAX_PIXELS_ENV`) raises or lowers it.
 DEFAULT_MAX_PIXELS = 1 << 24
 #: Environment variable holding the pixel budget (inherited by worker processes).
