@@ -21,6 +21,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 
 from clmatcap.opencl.device import get_context  # noqa: E402
 from clmatcap.validation.bench import STAGES, run_bench  # noqa: E402
@@ -48,6 +49,7 @@ def draw(result: dict, path: Path) -> None:
         ref = cases[-1]["median_s"]["total"]
         ax.loglog(pixels, [ref * p / pixels[-1] for p in pixels], "k:", label="∝ pixels")
         ax.set_xticks(pixels, [f"{c['width']}²" for c in cases])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("MatCap size")
         ax.set_ylabel("seconds (median)")
         ax.set_title(f"{cls}: {result['device'].split(' (')[0]}")
