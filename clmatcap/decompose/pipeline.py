@@ -15,6 +15,11 @@ Stages, in order (each timed):
               paraboloid map (§4.2, :mod:`clmatcap.decompose.paraboloid`);
 ``inpaint``   fill the blind spot (§4.2, :mod:`clmatcap.decompose.inpaint`);
 ``write``     ``NAME.low.exr``, ``NAME.high.exr`` and ``NAME.json``.
+
+Size: about 800 lines, one module because it is the stages' one caller: the
+analysis that ``estimate`` shares with ``convert`` (input preparation, trust,
+filters, verdicts) and the run that turns it into maps and files read as one
+sequence; each stage's own work lives in its module.
 """
 
 from __future__ import annotations
