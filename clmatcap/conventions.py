@@ -324,3 +324,22 @@ def paraboloid_lookup(pmap: np.ndarray, omega: np.ndarray) -> np.ndarray:
     out[front] = bilinear(pmap[:, :size], px[front], py[front])
     out[back] = bilinear(pmap[:, size:], px[back] - size, py[back])
     return out
+
+
+def check_image_of_disk(image: np.ndarray, disk: Disk, what: str = "component") -> np.ndarray:
+    """``image`` as an array, after checking it is an (H, W, 3) RGB image of the disk's frame.
+
+    Raises
+    ------
+    ValueError
+        Naming ``what`` and the shapes, when it is not.
+    """
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"{what} must be an (H, W, 3) RGB image, got shape {image.shape}")
+    if image.shape[:2] != (disk.height, disk.width):
+        raise ValueError(
+            f"{what} of {image.shape[1]}x{image.shape[0]} px does not match the "
+            f"disk's {disk.width}x{disk.height} image"
+        )
+    return image

@@ -330,3 +330,13 @@ def test_render_kernel_needs_its_layout_as_build_options(ctx):
     with pytest.raises(cl.RuntimeError, match="build options"):
         get_program(ctx, "render")
     assert get_program(ctx, "render", **PARAM_DEFINES) is get_program(ctx, "render", **PARAM_DEFINES)
+
+
+def test_image_of_disk_is_checked_by_shape_and_frame():
+    disk = Disk(8.0, 6.0, 5.0, 16, 12)
+    image = np.zeros((12, 16, 3), np.float32)
+    assert conventions.check_image_of_disk(image, disk) is image
+    with pytest.raises(ValueError, match=r"component must be an \(H, W, 3\) RGB image"):
+        conventions.check_image_of_disk(np.zeros((12, 16)), disk)
+    with pytest.raises(ValueError, match="map of 12x16 px does not match the disk's 16x12 image"):
+        conventions.check_image_of_disk(np.zeros((16, 12, 3)), disk, "map")

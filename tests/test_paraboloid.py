@@ -255,7 +255,7 @@ def test_bad_input(ctx):
     comp = component_for(disk)
     with pytest.raises(ValueError, match="shape"):
         unwarp_to_paraboloid(ctx, comp[..., :2], disk, mu=0.5, size=16)
-    with pytest.raises(ValueError, match="disk belongs"):
+    with pytest.raises(ValueError, match="does not match the disk.s 32x32 image"):
         unwarp_to_paraboloid(ctx, comp[:20], disk, mu=0.5, size=16)
     with pytest.raises(ValueError, match="mu"):
         unwarp_to_paraboloid(ctx, comp, disk, mu=1.5, size=16)

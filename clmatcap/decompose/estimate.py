@@ -91,7 +91,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyopencl as cl
 
-from clmatcap.conventions import Disk, disk_mask, luminance, mu_of_nu, pixel_uv
+from clmatcap.conventions import Disk, check_image_of_disk, disk_mask, luminance, mu_of_nu, pixel_uv
 from clmatcap.decompose.rois import (
     AUTO_ROI_HALF,
     RIM_RHO,
@@ -347,15 +347,7 @@ def _checked_component(image, disk: Disk, signal: str, saturated) -> np.ndarray:
     """The component as float32 (H, W, 3), after checking it, the signal and the mask against the disk."""
     if signal not in ("auto",) + SIGNALS:
         raise ValueError(f"unknown signal {signal!r}; expected auto, value or derivative")
-    image = np.asarray(image)
-    if image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"component must be an (H, W, 3) RGB array, got shape {image.shape}")
-    if image.shape[:2] != (disk.height, disk.width):
-        raise ValueError(
-            f"component of {image.shape[1]}x{image.shape[0]} px does not match the "
-            f"disk's {disk.width}x{disk.height} image"
-        )
-    image = np.asarray(image, dtype=np.float32)
+    image = np.asarray(check_image_of_disk(image, disk), dtype=np.float32)
     mask = disk_mask(disk)
     # channel by channel, without copying the disk's pixels out
     if any((mask & ~np.isfinite(image[..., c])).any() for c in range(3)):

@@ -30,7 +30,7 @@ import numpy as np
 import pyopencl as cl
 
 from clmatcap import conventions
-from clmatcap.conventions import Disk
+from clmatcap.conventions import Disk, check_image_of_disk
 from clmatcap.opencl.device import (
     F8_LANES,
     disk_args,
@@ -48,14 +48,7 @@ LOCAL_SIZE = (8, 8)
 
 
 def _check(component: np.ndarray, disk: Disk, mu: float, size: int) -> np.ndarray:
-    component = np.asarray(component)
-    if component.ndim != 3 or component.shape[2] != 3:
-        raise ValueError(f"component must be an (H, W, 3) image, got shape {component.shape}")
-    if component.shape[:2] != (disk.height, disk.width):
-        raise ValueError(
-            f"component is {component.shape[1]}x{component.shape[0]} px but the disk "
-            f"belongs to a {disk.width}x{disk.height} px image"
-        )
+    component = check_image_of_disk(component, disk)
     if not disk.r > 0:
         raise ValueError(f"disk radius must be positive, got {disk.r}")
     if not 0.0 <= mu <= 1.0:
