@@ -63,7 +63,9 @@ def temporary_beside(path: str | os.PathLike, *, suffix_last: bool = False) -> t
         except FileExistsError:
             continue
         except OSError as exc:
-            named = OSError(exc.errno, f"{path}: cannot write: {exc.strerror}")
+            # the message as it is (OSError(errno, text) would print "[Errno N] text"), errno kept
+            named = OSError(f"{path}: cannot write: {exc.strerror}")
+            named.errno = exc.errno
             raise named from None
     raise FileExistsError(f"{path}: no free temporary name beside it")
 

@@ -49,7 +49,7 @@ import math
 import os
 import re
 import struct
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -754,23 +754,6 @@ def read_matcap(
 # ----------------------------------------------------------------------------- writing
 
 
-def _write_named(path: Path, write: Callable[[Path], None]) -> None:
-    """:func:`write_atomic` with the real suffix last (OpenImageIO picks the writer from it).
-
-    A temporary that cannot be created (a missing folder, no permission, a
-    full disk) fails as ``PATH: cannot write: reason``, errno kept, its text
-    without the ``[Errno N]`` prefix that ``OSError(errno, text)`` adds.
-    """
-    try:
-        write_atomic(path, write, suffix_last=True)
-    except OSError as exc:
-        if not (exc.strerror and exc.strerror.startswith(f"{path}: ")):
-            raise
-        named = OSError(exc.strerror)
-        named.errno = exc.errno
-        raise named from None
-
-
 def _oiio_write(tmp: Path, target: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> None:
     oiio.geterror()
     out = oiio.ImageOutput.create(str(tmp))
@@ -880,7 +863,7 @@ def write_exr(
     spec.attribute("compression", "zip")
     for name, value in (attributes or {}).items():
         _set_attribute(spec, str(name), value)
-    _write_named(path, lambda tmp: _oiio_write(tmp, path, spec, a))
+    write_atomic(path, lambda tmp: _oiio_write(tmp, path, spec, a), suffix_last=True)
 
 
 #: :func:`write_exr` checks its image in bands of rows of about this many bytes.
@@ -959,7 +942,7 @@ def write_image(path: str | os.PathLike, image: np.ndarray, *, colorspace: str =
     if _PREVIEW_SUFFIXES[suffix] == "jpeg":
         spec.attribute("Compression", "jpeg:95")
         spec.attribute("jpeg:subsampling", "4:4:4")  # no chroma subsampling: a preview, not a photo
-    _write_named(path, lambda tmp: _oiio_write(tmp, path, spec, q))
+    write_atomic(path, lambda tmp: _oiio_write(tmp, path, spec, q), suffix_last=True)
 
 
 def read_float(
