@@ -40,13 +40,17 @@ Fit
     The search over basins runs on every other sample (when at least
     ``SEARCH_SAMPLES_MIN`` remain), and its best result is refined once on
     all of them: which basin is best shows at half the density, and the
-    final refinement gives the full-density answer.  The Jacobian is the
-    variable-projection one (Golub and Pereyra): the derivative of the
-    residual with the amplitudes re-solved, taken with the set of non-zero
-    amplitudes held, analytic in the light angles and by forward
-    differences in ν (µ(ν) has a kink where it reaches 0).  It costs one
-    small solve where differencing the residual cost one NNLS per
-    parameter.  Each NNLS starts from the last one's set of non-zero
+    final refinement gives the full-density answer.  The search's
+    refinements stop at a relative change of ``SEARCH_TOL`` (10⁻³), the
+    final one at ``REFINE_TOL`` (10⁻⁵): on the benchmark classes the looser
+    search ends in the same basins (ν within 10⁻³) at 0.6 to 0.9 of the
+    cost.  The Jacobian is the variable-projection one (Golub and Pereyra):
+    the derivative of the residual with the amplitudes re-solved, taken with
+    the set of non-zero amplitudes held, analytic in the light angles and in
+    ν (through both the warp and the lobe's variance; µ(ν) is taken
+    one-sided at its kink, where it reaches 0), from the angles and lobes
+    the residual already evaluated.  It costs one small solve where
+    differencing the residual cost one NNLS per parameter.  Each NNLS starts from the last one's set of non-zero
     amplitudes, which the KKT test usually confirms at once.
 
     One module for the model, its Jacobian and the search (about 730
@@ -101,6 +105,8 @@ MAX_EVALUATIONS = 150
 # Relative change of the parameters and of the cost at which a refinement stops:
 # ν to a part in 10⁴ is far finer than any MatCap tells it.
 REFINE_TOL = 1e-5
+# The search over basins only has to tell which basin is best: it stops far sooner.
+SEARCH_TOL = 1e-3
 STARTS_REFINED = 2
 # The search over basins uses every other sample when at least this many would remain.
 SEARCH_SAMPLES_MIN = 1500
@@ -129,20 +135,43 @@ def _dirs(angles: np.ndarray) -> np.ndarray:
     return np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
 
 
-def _warped_trig(theta: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, nu: float):
-    """warp(n, µ(ν)) of the samples (N, 3) at polar angles θ and azimuths φ (given by their cosine
-    and sine, which do not change during a fit), and the lobe's variance (1 + µ)²ν around it."""
-    mu = mu_of_nu(nu)
+def _mu_slope(nu: float) -> float:
+    """dµ/dν of :func:`mu_of_nu`: 0 where µ is clamped at 0 (from ν ≈ 0.826 on, its kink), taken
+    one-sided there as a forward difference would."""
+    return 0.0 if mu_of_nu(nu) <= 0.0 else -0.3 - 2.2 * nu
+
+
+@dataclass(frozen=True)
+class _Warp:
+    """warp(n, µ(ν)) of the samples for one ν, the lobe's variance (1 + µ)²ν around it, and their
+    derivatives in ν (the warp scales the polar angle θ by 1 + µ, and µ follows ν)."""
+
+    omega: np.ndarray  # (N, 3)
+    var: float
+    domega: np.ndarray  # (N, 3), d omega / d ν
+    dvar: float
+
+
+def _warp(theta: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, nu: float) -> _Warp:
+    """The :class:`_Warp` of samples at polar angles θ and azimuths φ (given by their cosine and
+    sine, which do not change during a fit)."""
+    mu, dmu = mu_of_nu(nu), _mu_slope(nu)
     t = (1.0 + mu) * theta
-    s = np.sin(t)
-    return np.stack([s * cos_phi, s * sin_phi, np.cos(t)], axis=-1), (1.0 + mu) ** 2 * nu
+    s, c = np.sin(t), np.cos(t)
+    omega = np.stack([s * cos_phi, s * sin_phi, c], axis=-1)
+    # d t / d ν = θ µ'(ν)
+    dt = theta * dmu
+    domega = np.stack([dt * c * cos_phi, dt * c * sin_phi, -dt * s], axis=-1)
+    return _Warp(omega, (1.0 + mu) ** 2 * nu, domega, 2.0 * (1.0 + mu) * dmu * nu + (1.0 + mu) ** 2)
 
 
-def _gaussians(warped: tuple[np.ndarray, float], lights: np.ndarray) -> np.ndarray:
-    """(N, K) spherical Gaussians around the warped samples, one column per light."""
-    omega, var = warped
-    ang = np.arccos(np.clip(omega @ lights.T, -1.0, 1.0))
-    return np.exp(-ang * ang / (2.0 * var))
+def _lobes(omega: np.ndarray, var: np.ndarray, lights: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Spherical Gaussians (F, N, K) around the warped samples ``omega`` (F, N, 3) of F filters of
+    variances ``var`` (F, 1, 1), one column per light, with the cosine x and the angle a between
+    each sample and light that they are exp(-a²/2v) of."""
+    x = np.clip(omega @ lights.T, -1.0, 1.0)
+    ang = np.arccos(x)
+    return np.exp(ang * ang * (-0.5 / var)), x, ang
 
 
 def _eroded(mask: np.ndarray) -> np.ndarray:
@@ -321,7 +350,7 @@ class _Model:
     def __init__(self, theta, phi, data, filters, weight_scale):
         self.theta, self.phi, self.data = theta, phi, data
         self._trig = (np.cos(phi), np.sin(phi))
-        self._warps: dict[float, tuple[np.ndarray, float]] = {}
+        self._warps: dict[float, _Warp] = {}
         self.filters = filters
         self.nfilt = len(filters)
         self.weight_scale = weight_scale
@@ -346,19 +375,33 @@ class _Model:
         frac = np.clip((np.log(nu) - self.log_lo) / self.log_span, 1e-6, 1 - 1e-6)
         return np.log(frac / (1.0 - frac))
 
-    def warped(self, nu: float) -> tuple[np.ndarray, float]:
-        """:func:`_warped_trig` of the samples, kept for the last few ν (a held ν is asked for often)."""
+    def warped(self, nu: float) -> _Warp:
+        """:func:`_warp` of the samples, kept for the last few ν (a held ν is asked for often)."""
         hit = self._warps.get(nu)
         if hit is None:
             if len(self._warps) >= 8:
                 self._warps.pop(next(iter(self._warps)))
-            hit = self._warps[nu] = _warped_trig(self.theta, *self._trig, nu)
+            hit = self._warps[nu] = _warp(self.theta, *self._trig, nu)
         return hit
+
+    def warps(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The filters' warps at parameters p, stacked: ω and dω/dν (F, N, 3), v and dv/dν (F, 1, 1)."""
+        ws = [self.warped(float(p[i])) for i in range(self.nfilt)]
+        return (
+            np.stack([w.omega for w in ws]),
+            np.array([w.var for w in ws])[:, None, None],
+            np.stack([w.domega for w in ws]),
+            np.array([w.dvar for w in ws])[:, None, None],
+        )
+
+    def lobes(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:func:`_lobes` of every filter (F, N, K each) for parameters p = (ν per filter, angles)."""
+        omega, var, _, _ = self.warps(p)
+        return _lobes(omega, var, _dirs(p[self.nfilt :]))
 
     def blocks(self, p: np.ndarray) -> list[np.ndarray]:
         """Lobe columns (N, K) per filter for parameters p = (ν per filter, angles)."""
-        lights = _dirs(p[self.nfilt :])
-        return [_gaussians(self.warped(float(p[i])), lights) for i in range(self.nfilt)]
+        return list(self.lobes(p)[0])
 
     def design(self, blocks: list[np.ndarray]) -> np.ndarray:
         """The design matrix: the ambient column (with a low filter), then the lobes of each filter."""
@@ -376,10 +419,10 @@ class _Model:
         key = z.tobytes()
         if key != self._key:
             p = self.params(z)
-            blocks = self.blocks(p)
-            a = self.design(blocks)
+            lobes = self.lobes(p)
+            a = self.design(list(lobes[0]))
             coef, r, ridge = self.solve(a)
-            self._key, self._state = key, (p, blocks, a, coef, r, ridge)
+            self._key, self._state = key, (p, lobes, a, coef, r, ridge)
             self.evaluations += 1
         return self._state
 
@@ -391,33 +434,27 @@ class _Model:
         """The sum of squared weighted residuals at z."""
         return float(np.sum(self.residual(z) ** 2))
 
-    def _angle_slopes(self, p: np.ndarray, blocks: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per filter, dG/dθ and dG/dφ of every light's column (N, K each), analytic."""
+    def _slopes(self, z: np.ndarray, p: np.ndarray, lobes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """dG/dz of each filter's block for its ν coordinate, then dG/dθ and dG/dφ of every light's
+        column (F, N, K each), all analytic from the lobes already evaluated at p."""
         nf = self.nfilt
+        g, x, ang = lobes
         th, ph = p[nf::2], p[nf + 1 :: 2]
         # d l / d θ and d l / d φ of each light, (K, 3)
         dl_dth = np.stack([np.cos(th) * np.cos(ph), np.cos(th) * np.sin(ph), -np.sin(th)], axis=-1)
         dl_dph = np.stack([-np.sin(th) * np.sin(ph), np.sin(th) * np.cos(ph), np.zeros_like(th)], axis=-1)
-        lights = _dirs(p[nf:])
-        slopes = []
-        for f in range(nf):
-            omega, var = self.warped(float(p[f]))
-            x = np.clip(omega @ lights.T, -1.0, 1.0)
-            ang = np.arccos(x)
-            sin = np.sqrt(1.0 - x * x)
-            # G = exp(-a²/2v), a = acos(ω·l): dG/dl = G a / (v sin a) ω, with a / sin a → 1 at a = 0
-            ratio = np.where(ang < 1e-4, 1.0 + ang * ang / 6.0, ang / np.maximum(sin, 1e-12))
-            scale = blocks[f] * ratio / var
-            slopes.append((scale * (omega @ dl_dth.T), scale * (omega @ dl_dph.T)))
-        return slopes
-
-    def _nu_slope(self, z: np.ndarray, p: np.ndarray, blocks: list[np.ndarray], f: int) -> np.ndarray:
-        """dG/dz of filter f's block (N, K) for its ν coordinate: forward differences (µ(ν) has a kink)."""
-        step = 1e-4 * max(1.0, abs(float(z[f])))
-        z1 = z.copy()
-        z1[f] += step
-        nu1 = float(self.params(z1)[f])
-        return (_gaussians(self.warped(nu1), _dirs(p[self.nfilt :])) - blocks[f]) / step
+        omega, var, domega, dvar = self.warps(p)
+        # d ν / d z of the logistic scale (params)
+        frac = 1.0 / (1.0 + np.exp(-np.clip(z[:nf], -30, 30)))
+        dnu_dz = (p[:nf] * self.log_span * frac * (1.0 - frac))[:, None, None]
+        # G = exp(-a²/2v), a = acos(ω·l): dG/d(ω·l) = G a / (v sin a), with a / sin a → 1 at a = 0
+        # (within 2e-9 below a = 1e-4); sin a from x = cos a (np.sin costs 5 times as much)
+        sin = np.sqrt(np.maximum(1.0 - x * x, 0.0))
+        ratio = np.divide(ang, sin, out=np.ones_like(ang), where=ang > 1e-4)
+        scale = g * ratio / var
+        # ν moves both the warp (ω) and the variance: dG/dv = G a² / 2v²
+        d_nu = (scale * (domega @ _dirs(p[nf:]).T) + g * (ang * ang) * (dvar / (2.0 * var * var))) * dnu_dz
+        return d_nu, scale * (omega @ dl_dth.T), scale * (omega @ dl_dph.T)
 
     def jacobian(self, z: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """The variable-projection Jacobian of the residual (columns ``which``, default all).
@@ -425,37 +462,28 @@ class _Model:
         With the active set F of the amplitudes fixed, (A_FᵀA_F + λ) dc = -dA_Fᵀ r - A_Fᵀ dA c and
         dr = dA c + A_F dc (Golub and Pereyra's derivative of the projection): one small solve
         for all parameters instead of one NNLS per parameter.  A ν moves its filter's block of
-        columns, an angle its light's column in each block.
+        columns, an angle its light's column in each block; all slopes are analytic
+        (:meth:`_slopes`), from the lobes the residual evaluated.
         """
-        p, blocks, a, coef, r, ridge = self._at(z)
+        p, lobes, a, coef, r, ridge = self._at(z)
         which = np.arange(z.size) if which is None else np.asarray(which)
         nf, off = self.nfilt, int(self.ambient)
-        k = blocks[0].shape[1]
         n, m = a.shape
-        used = coef > 0.0
-        free = np.flatnonzero(used)
-        pos = np.full(m, -1)
-        pos[free] = np.arange(free.size)
-        dac = np.zeros((n, z.size))  # dA c
-        dar = np.zeros((free.size, z.size))  # dA_Fᵀ r
-        for f in range(nf):
-            cols = off + f * k + np.arange(k)
-            live = used[cols]
-            c_f = coef[cols]
-            if f in which:
-                d = self._nu_slope(z, p, blocks, f)
-                dac[:, f] = d @ c_f
-                dar[pos[cols[live]], f] = d[:, live].T @ r
-        if np.any(which >= nf):
-            for f, (d_th, d_ph) in enumerate(self._angle_slopes(p, blocks)):
-                cols = off + f * k + np.arange(k)
-                live = used[cols]
-                c_f = coef[cols]
-                for angle, d in enumerate((d_th, d_ph)):
-                    idx = nf + 2 * np.arange(k) + angle
-                    dac[:, idx] += d * c_f
-                    dar[pos[cols[live]], idx[live]] += d[:, live].T @ r
-        dac, dar = dac[:, which], dar[:, which]
+        k = (m - off) // nf
+        d_nu, d_th, d_ph = self._slopes(z, p, lobes)
+        # dA c: a ν's column is its block times its amplitudes, an angle's the sum over filters
+        # of its light's columns times theirs (θ and φ interleaved, as in z)
+        c = coef[off:].reshape(nf, k)
+        ang_cols = np.stack([np.einsum("fnk,fk->nk", d_th, c), np.einsum("fnk,fk->nk", d_ph, c)], axis=2)
+        dac = np.concatenate([np.einsum("fnk,fk->nf", d_nu, c), ang_cols.reshape(n, 2 * k)], axis=1)
+        # dAᵀ r, every design column (rows) against every parameter; only the free rows are used
+        dat = np.zeros((m, z.size))
+        rows = off + np.arange(nf * k).reshape(nf, k)
+        dat[rows, np.arange(nf)[:, None]] = r @ d_nu
+        dat[rows, nf + 2 * np.arange(k)] = r @ d_th
+        dat[rows, nf + 1 + 2 * np.arange(k)] = r @ d_ph
+        free = np.flatnonzero(coef > 0.0)
+        dac, dar = dac[:, which], dat[free][:, which]
         if free.size:
             af = a[:, free]
             gram = af.T @ af
@@ -467,8 +495,8 @@ class _Model:
         return dr / self.weight_scale
 
 
-def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None):
-    """Levenberg-Marquardt from z0 over the free parameters (a bool mask; all by default)."""
+def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None, *, tol: float = REFINE_TOL):
+    """Levenberg-Marquardt from z0 over the free parameters (a bool mask; all by default), to ``tol``."""
     if free is None:
         fun, jac, x0 = model.residual, model.jacobian, z0
     else:
@@ -494,8 +522,8 @@ def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None
             method="lm",
             x_scale="jac",
             max_nfev=MAX_EVALUATIONS,
-            xtol=REFINE_TOL,
-            ftol=REFINE_TOL,
+            xtol=tol,
+            ftol=tol,
         )
     except (ValueError, np.linalg.LinAlgError) as exc:  # degenerate design
         log.debug("lobe fit from %s failed: %s", model.params(z0)[: model.nfilt], exc)
@@ -551,14 +579,17 @@ class _Search:
             z[low] = m.unparams(np.array([nu_l if f == "low" else 0.01 for f in self.filters]))[low]
             grid.append(z)
         starts = sorted(grid, key=m.cost)[:STARTS_REFINED]
-        found = [r for r in (_least_squares(m, z) for z in starts) if r is not None]
+        found = [r for r in (_least_squares(m, z, tol=SEARCH_TOL) for z in starts) if r is not None]
         return min(found, key=lambda r: r.cost, default=None)
 
     def _hold(self, hold: float, angles: np.ndarray, best):
         """Step (1) at one held ν_low, then the scans (2)-(3); the best fit so far."""
         low = self.filters.index("low")
         placed = _least_squares(
-            self.model, self.start(hold, angles), free=np.arange(angles.size + self.model.nfilt) != low
+            self.model,
+            self.start(hold, angles),
+            free=np.arange(angles.size + self.model.nfilt) != low,
+            tol=SEARCH_TOL,
         )
         if placed is None:
             return best
@@ -576,7 +607,7 @@ class _Search:
     def run(self, angles: np.ndarray):
         """Steps (1)-(3) from lights at ``angles``; the best refinement, or None."""
         if "low" not in self.filters:
-            return _least_squares(self.model, self.start(NU_LOW_HOLDS[0], angles))
+            return _least_squares(self.model, self.start(NU_LOW_HOLDS[0], angles), tol=SEARCH_TOL)
         best = None
         for hold in NU_LOW_HOLDS:
             best = self._hold(hold, angles, best)
@@ -595,7 +626,7 @@ class _Search:
         where = int(np.argmax(shortfall))
         mu_high = mu_of_nu(float(p[self.filters.index("high")]))
         th, ph = _warp_one(normals[where], mu_high)
-        more = _least_squares(m, np.concatenate([best.x, [th, ph]]))
+        more = _least_squares(m, np.concatenate([best.x, [th, ph]]), tol=SEARCH_TOL)
         if more is not None and "low" in self.filters:
             more = min((r for r in (more, self.scan(more)) if r is not None), key=lambda r: r.cost)
         return more if more is not None and more.cost < best.cost else best
