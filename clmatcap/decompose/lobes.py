@@ -50,8 +50,9 @@ Fit
     ν (through both the warp and the lobe's variance; µ(ν) is taken
     one-sided at its kink, where it reaches 0), from the angles and lobes
     the residual already evaluated.  It costs one small solve where
-    differencing the residual cost one NNLS per parameter.  Each NNLS starts from the last one's set of non-zero
-    amplitudes, which the KKT test usually confirms at once.
+    differencing the residual cost one NNLS per parameter.  Each NNLS starts
+    from the last one's set of non-zero amplitudes, which the KKT test
+    usually confirms at once.
 
     One module for the model, its Jacobian and the search (about 730
     lines): they are read together.
