@@ -553,6 +553,7 @@ class _Search:
         self.sigma = sigma
         self.nu_high = nu_high
         self.var = float(np.var(model.data))
+        self._scans: dict[bytes, object] = {}
 
     def start(self, nu_low: float, angles: np.ndarray) -> np.ndarray:
         """Search coordinates with ν_low, the starting ν_high and the lights at ``angles``."""
@@ -571,7 +572,17 @@ class _Search:
         return 2.0 * res.cost <= NOISE_FLOOR * size * (self.sigma / m.weight_scale) ** 2 + 1e-9 * size
 
     def scan(self, res):
-        """ν_low over a grid with the rest of ``res`` held, then a full refinement from the best point."""
+        """ν_low over a grid with the rest of ``res`` held, then a full refinement from the best point.
+
+        The answer is kept per starting point: a later hold that places its lights no better
+        starts its scans from the best so far, which an earlier hold has scanned already.
+        """
+        key = res.x.tobytes()
+        if key not in self._scans:
+            self._scans[key] = self._scan(res)
+        return self._scans[key]
+
+    def _scan(self, res):
         m = self.model
         low = self.filters.index("low")
         grid = []

@@ -87,6 +87,14 @@ JPEG_SIGMA_PX = 0.7
 #: 1.9 GB side by side, in the same time on 2 cores).  Smaller maps gain the second core.
 SERIAL_MAP_TEXELS = 2 * 1024 * 1024
 
+#: The forward-model fit starts ν_high at the automatic signatures' ν, unless they warn that
+#: it was not measured (a fallback, or no window settled): it starts at a glossy lobe then.
+#: A rough start on a sharp highlight stays in a rough basin (two 8-bit highlights of
+#: Phong 300 and 900 at 400² were read as ν_high = 0.43, 23% unexplained; from 0.01,
+#: ν_high = 8e-4 and 5% unexplained), while a glossy start still climbs to a rough lobe.
+UNMEASURED_SIGNATURES = ("widest_window", "no_valid_signature")
+NU_HIGH_START_UNMEASURED = 0.01
+
 
 @dataclass
 class Component:
@@ -412,7 +420,12 @@ def estimate_filters(
                 est = None
         if est is None and color != (0.0, 0.0, 0.0):
             if fits is None:
-                nu_high_start = float(np.clip(automatic_signatures().nu, 1e-3, 0.2))
+                start_est = automatic_signatures()
+                nu_high_start = (
+                    NU_HIGH_START_UNMEASURED
+                    if any(w in UNMEASURED_SIGNATURES for w in start_est.warnings)
+                    else float(np.clip(start_est.nu, 1e-3, 0.2))
+                )
                 fits = _fit_component_lobes(lum, disk, trust, lums, origin, nu_high_start)
             if name in fits:
                 fitted[name] = fits[name]
