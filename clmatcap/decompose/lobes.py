@@ -96,7 +96,10 @@ NU_HIGH_BOUNDS = (2e-4, 0.45)
 # ν_low held while the lights are placed, one after the other (the basins differ).
 NU_LOW_HOLDS = (1.0, 0.4)
 NU_LOW_GRID = 16
-SCAN_ROUNDS = 2
+# Scans of ν_low per hold.  A second round (scanning again from the first's refinement)
+# moved ν_high by 2-8% on 5 of the 46 sample MatCaps, changed no verdict and no bench
+# class, and cost 9% of the estimate stage.
+SCAN_ROUNDS = 1
 # The second hold is tried only for fits this far from exact (unexplained fraction):
 # nearer, the first basin is the model's; further, the image is not the model.
 RETRY_BAND = (1e-3, 0.05)
