@@ -148,12 +148,15 @@ def test_outlier_mask_and_noise_match_the_plain_forms():
     lum[40, 41] = 2.0  # a hot pixel
     lum[12, 30] = 0.0  # a dead one
     mask = disk_mask(Disk.inscribed(80, 80))
-    filled = np.where(mask, lum, 0.0)
+    filled = np.where(mask, lum, 0.0).astype(np.float64)
     mean = ndimage.uniform_filter(filled, 3) / np.maximum(
         ndimage.uniform_filter(mask.astype(np.float64), 3), 1e-9
     )
     res = (lum - mean)[ndimage.binary_erosion(mask)]
-    assert lobes.noise_sigma(lum, mask) == float(1.4826 * np.median(np.abs(res - np.median(res))))
+    # the 3×3 sums by slicing round differently from scipy's running means: equal to 1e-9
+    assert lobes.noise_sigma(lum, mask) == pytest.approx(
+        float(1.4826 * np.median(np.abs(res - np.median(res)))), rel=1e-9
+    )
     sigma = lobes.noise_sigma(lum, mask)
     out = lobes.outlier_mask(lum, mask, sigma)
     values = np.pad(np.where(mask, lum, np.nan).astype(np.float64), 1, constant_values=np.nan)
@@ -239,3 +242,15 @@ def test_disc_sampler_cache_is_bounded_by_bytes(monkeypatch):
     big = inpaint._disc_sampler(("bytes-d", 500), x, y, 32, 20.0)
     assert big[2].shape == first[2].shape
     assert all(entry[0][0] != "bytes-d" for entry in inpaint._samplers)
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (5, 9), (64, 48)])
+def test_window3_is_scipys_3x3_filter(shape):
+    rng = np.random.default_rng(8)
+    a = rng.uniform(size=shape).astype(np.float32)
+    a[rng.uniform(size=shape) < 0.1] = np.inf
+    b = np.where(np.isinf(a), -np.inf, a)
+    assert np.array_equal(lobes._window3(a, np.minimum), ndimage.minimum_filter(a, size=3, mode="nearest"))
+    assert np.array_equal(lobes._window3(b, np.maximum), ndimage.maximum_filter(b, size=3, mode="nearest"))
+    c = rng.uniform(size=shape)
+    np.testing.assert_allclose(lobes._window3(c, np.add) / 9.0, ndimage.uniform_filter(c, 3), rtol=1e-12)

@@ -187,13 +187,22 @@ def _eroded(mask: np.ndarray) -> np.ndarray:
     return out
 
 
+def _window3(a: np.ndarray, op) -> np.ndarray:
+    """``op`` (np.add, np.minimum or np.maximum) over each pixel's 3×3 window, separably, the image
+    extended by its edge values (scipy.ndimage's ``nearest``, which is also its ``reflect`` for three
+    taps).  Slicing costs a fifth of scipy's generic line filters."""
+    p = np.pad(a, 1, mode="edge")
+    rows = op(op(p[:-2], p[1:-1]), p[2:])
+    return op(op(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
+
+
 def noise_sigma(lum: np.ndarray, mask: np.ndarray) -> float:
     """Robust noise level: 1.4826 MAD of the residual to the 3×3 mean (inside the mask)."""
-    filled = np.where(mask, lum, 0.0)
-    weight = ndimage.uniform_filter(mask.astype(np.float64), 3)
     inner = _eroded(mask)
-    # the residual is read on the eroded mask only: divide and subtract there alone
-    res = lum[inner] - ndimage.uniform_filter(filled, 3)[inner] / np.maximum(weight[inner], 1e-9)
+    # the mean over the window's pixels in the mask, read on the eroded mask only
+    total = _window3(np.where(mask, lum, 0.0).astype(np.float64), np.add)[inner]
+    count = _window3(mask.astype(np.float64), np.add)[inner]
+    res = lum[inner] - total / np.maximum(count, 1e-9)
     if res.size < 16:
         return 0.0
     return float(1.4826 * np.median(np.abs(res - np.median(res))))
@@ -222,8 +231,8 @@ def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     peak = float(np.max(np.abs(lum), where=mask, initial=0.0)) if mask.any() else 1.0
     scale = max(sigma, 1e-3 * peak)
     limit = OUTLIER_NOISE * scale
-    low = ndimage.minimum_filter(np.where(mask, lum, np.inf), size=3, mode="nearest")
-    high = ndimage.maximum_filter(np.where(mask, lum, -np.inf), size=3, mode="nearest")
+    low = _window3(np.where(mask, lum, np.inf), np.minimum)
+    high = _window3(np.where(mask, lum, -np.inf), np.maximum)
     rows, cols = np.nonzero(mask & ((lum - low > limit) | (high - lum > limit)))
     out = np.zeros(mask.shape, bool)
     if rows.size == 0:
