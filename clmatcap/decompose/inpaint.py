@@ -596,10 +596,16 @@ def disc_fill(
     if key is None:
         key = (hashlib.sha1(x.tobytes() + y.tobytes()).hexdigest(),)
     angles, n_r, sampler = _disc_sampler((key, x.size), x, y, bins, float(radius))
-    modes = scipy.fft.rfft(table.table[:, :channels], axis=0) / bins  # (bins//2 + 1, C)
-    profiles = _profile_table(modes.shape[0], n_r)
-    polar = scipy.fft.irfft(profiles[:, :, None] * modes[None], n=angles, axis=1) * angles
-    polar = np.concatenate([polar, polar[:, :1]], axis=1).astype(np.float32)  # periodic in angle
+    modes = (scipy.fft.rfft(table.table[:, :channels], axis=0) / bins).astype(np.complex64)  # (bins//2+1, C)
+    profiles = _profile_table(modes.shape[0], n_r).astype(np.float32)
+    # One channel at a time, in single precision (the map is stored as half floats): a 4096²
+    # blind spot's polar grid is (2k radii x 6k angles), a gigabyte of complex128 temporaries
+    # for all channels at once, whose page faults cost more than the FFT.
+    polar = np.empty((n_r, angles + 1, channels), np.float32)
+    for c in range(channels):
+        polar[:, :angles, c] = scipy.fft.irfft(profiles * modes[:, c], n=angles, axis=1)
+    polar[:, :angles] *= np.float32(angles)
+    polar[:, angles] = polar[:, 0]  # periodic in angle
     return sampler @ polar.reshape(-1, channels)
 
 
