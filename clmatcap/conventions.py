@@ -291,6 +291,32 @@ def bilinear(
     return total, valid
 
 
+def window_reduce(a: np.ndarray, op, size: int, *, cval: float | None = None) -> np.ndarray:
+    """``op`` (np.add, np.minimum or np.maximum) over each pixel's ``size`` × ``size`` window
+    (odd size, centred) of a 2D image, separably by slicing.
+
+    Beyond the image the window reads ``cval``, or the nearest edge value when it is None
+    (scipy.ndimage's ``constant`` and ``nearest`` modes; ``nearest`` is also ``reflect`` for
+    three taps).  Minima and maxima equal scipy's filters exactly, sums to rounding, at a
+    fifth of the cost of its generic line filters on these small windows.
+    """
+    half = size // 2
+    if size % 2 != 1:
+        raise ValueError(f"window size must be odd, got {size}")
+    if cval is None:
+        p = np.pad(a, half, mode="edge")
+    else:
+        p = np.pad(a, half, mode="constant", constant_values=cval)
+    h, w = a.shape
+    rows = p[:h]
+    for k in range(1, size):
+        rows = op(rows, p[k : k + h])
+    out = rows[:, :w]
+    for k in range(1, size):
+        out = op(out, rows[:, k : k + w])
+    return out
+
+
 def paraboloid_lookup(pmap: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Seamless bilinear lookup of unit directions in a 2S × S dual paraboloid map (float64).
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from clmatcap import conventions
 from clmatcap.conventions import Disk, disk_mask, luminance
 from clmatcap.decompose import inpaint, lobes
 from clmatcap.decompose.estimate import base_color, estimate_component
@@ -244,13 +245,22 @@ def test_disc_sampler_cache_is_bounded_by_bytes(monkeypatch):
     assert all(entry[0][0] != "bytes-d" for entry in inpaint._samplers)
 
 
+@pytest.mark.parametrize("size", [3, 5])
 @pytest.mark.parametrize("shape", [(3, 3), (5, 9), (64, 48)])
-def test_window3_is_scipys_3x3_filter(shape):
+def test_window_reduce_is_scipys_filter(shape, size):
     rng = np.random.default_rng(8)
     a = rng.uniform(size=shape).astype(np.float32)
     a[rng.uniform(size=shape) < 0.1] = np.inf
     b = np.where(np.isinf(a), -np.inf, a)
-    assert np.array_equal(lobes._window3(a, np.minimum), ndimage.minimum_filter(a, size=3, mode="nearest"))
-    assert np.array_equal(lobes._window3(b, np.maximum), ndimage.maximum_filter(b, size=3, mode="nearest"))
+    for cval, mode in ((None, "nearest"), (np.inf, "constant")):
+        kw = {"mode": mode} if cval is None else {"mode": mode, "cval": cval}
+        got = conventions.window_reduce(a, np.minimum, size, cval=cval)
+        assert np.array_equal(got, ndimage.minimum_filter(a, size=size, **kw))
+        got = conventions.window_reduce(b, np.maximum, size, cval=None if cval is None else -cval)
+        kw = {"mode": mode} if cval is None else {"mode": mode, "cval": -cval}
+        assert np.array_equal(got, ndimage.maximum_filter(b, size=size, **kw))
     c = rng.uniform(size=shape)
-    np.testing.assert_allclose(lobes._window3(c, np.add) / 9.0, ndimage.uniform_filter(c, 3), rtol=1e-12)
+    expected = ndimage.uniform_filter(c, size, mode="nearest") * size * size
+    np.testing.assert_allclose(conventions.window_reduce(c, np.add, size), expected, rtol=1e-12)
+    with pytest.raises(ValueError, match="odd"):
+        conventions.window_reduce(c, np.add, 4)

@@ -81,7 +81,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage, optimize
 
-from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv
+from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv, window_reduce
 
 log = logging.getLogger(__name__)
 
@@ -187,21 +187,12 @@ def _eroded(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _window3(a: np.ndarray, op) -> np.ndarray:
-    """``op`` (np.add, np.minimum or np.maximum) over each pixel's 3×3 window, separably, the image
-    extended by its edge values (scipy.ndimage's ``nearest``, which is also its ``reflect`` for three
-    taps).  Slicing costs a fifth of scipy's generic line filters."""
-    p = np.pad(a, 1, mode="edge")
-    rows = op(op(p[:-2], p[1:-1]), p[2:])
-    return op(op(rows[:, :-2], rows[:, 1:-1]), rows[:, 2:])
-
-
 def noise_sigma(lum: np.ndarray, mask: np.ndarray) -> float:
     """Robust noise level: 1.4826 MAD of the residual to the 3×3 mean (inside the mask)."""
     inner = _eroded(mask)
     # the mean over the window's pixels in the mask, read on the eroded mask only
-    total = _window3(np.where(mask, lum, 0.0).astype(np.float64), np.add)[inner]
-    count = _window3(mask.astype(np.float64), np.add)[inner]
+    total = window_reduce(np.where(mask, lum, 0.0).astype(np.float64), np.add, 3)[inner]
+    count = window_reduce(mask.astype(np.float64), np.add, 3)[inner]
     res = lum[inner] - total / np.maximum(count, 1e-9)
     if res.size < 16:
         return 0.0
@@ -231,8 +222,8 @@ def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     peak = float(np.max(np.abs(lum), where=mask, initial=0.0)) if mask.any() else 1.0
     scale = max(sigma, 1e-3 * peak)
     limit = OUTLIER_NOISE * scale
-    low = _window3(np.where(mask, lum, np.inf), np.minimum)
-    high = _window3(np.where(mask, lum, -np.inf), np.maximum)
+    low = window_reduce(np.where(mask, lum, np.inf), np.minimum, 3)
+    high = window_reduce(np.where(mask, lum, -np.inf), np.maximum, 3)
     rows, cols = np.nonzero(mask & ((lum - low > limit) | (high - lum > limit)))
     out = np.zeros(mask.shape, bool)
     if rows.size == 0:

@@ -30,9 +30,8 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy import ndimage
 
-from clmatcap.conventions import Disk, disk_mask, disk_uv
+from clmatcap.conventions import Disk, disk_mask, disk_uv, window_reduce
 
 # Anti-aliased and outlined rims are 1-3 px wide whatever the image size.
 RIM_BAND_PX = 3.0
@@ -187,16 +186,14 @@ def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> tu
     specks = np.zeros(mask.shape, bool)
     for c in range(values.shape[2]):
         v = out[box + (c,)]
-        grown = ndimage.grey_dilation(
-            np.where(inside, v, -np.inf), size=(size, size), mode="constant", cval=-np.inf
-        )
+        grown = window_reduce(np.where(inside, v, -np.inf), np.maximum, size, cval=-np.inf)
         dark = inside & (v < (1.0 - SPECK_CONTRAST) * grown)
         jj, ii = np.nonzero(dark)
         if jj.size == 0:
             continue
         grown = np.where(inside, grown, np.inf)
         if jj.size > inside.size // 8:
-            closed = ndimage.grey_erosion(grown, size=(size, size), mode="constant", cval=np.inf)[jj, ii]
+            closed = window_reduce(grown, np.minimum, size, cval=np.inf)[jj, ii]
         else:
             closed = _window_min(np.pad(grown, half, constant_values=np.inf), jj, ii, size)
         hit = v[jj, ii] < (1.0 - SPECK_CONTRAST) * closed
