@@ -54,7 +54,7 @@ Fit
     from the last one's set of non-zero amplitudes, which the KKT test
     usually confirms at once.
 
-    One module for the model, its Jacobian and the search (about 730
+    One module for the model, its Jacobian and the search (about 780
     lines): they are read together.
 
 Samples
