@@ -423,10 +423,12 @@ class _Model:
         key = z.tobytes()
         if key != self._key:
             p = self.params(z)
-            lobes = self.lobes(p)
+            # the warps and lights are kept for the Jacobian at the same point
+            frame, lights = self.warps(p), _dirs(p[self.nfilt :])
+            lobes = _lobes(frame[0], frame[1], lights)
             a = self.design(list(lobes[0]))
             coef, r, ridge = self.solve(a)
-            self._key, self._state = key, (p, lobes, a, coef, r, ridge)
+            self._key, self._state = key, (p, lobes, a, coef, r, ridge, frame, lights)
             self.evaluations += 1
         return self._state
 
@@ -438,16 +440,17 @@ class _Model:
         """The sum of squared weighted residuals at z."""
         return float(np.sum(self.residual(z) ** 2))
 
-    def _slopes(self, z: np.ndarray, p: np.ndarray, lobes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _slopes(self, z: np.ndarray, p: np.ndarray, lobes, frame, lights) -> tuple[np.ndarray, ...]:
         """dG/dz of each filter's block for its ν coordinate, then dG/dθ and dG/dφ of every light's
-        column (F, N, K each), all analytic from the lobes already evaluated at p."""
+        column (F, N, K each), all analytic from the lobes, warps (:meth:`warps`) and light
+        directions already evaluated at p."""
         nf = self.nfilt
         g, x, ang = lobes
         th, ph = p[nf::2], p[nf + 1 :: 2]
         # d l / d θ and d l / d φ of each light, (K, 3)
         dl_dth = np.stack([np.cos(th) * np.cos(ph), np.cos(th) * np.sin(ph), -np.sin(th)], axis=-1)
         dl_dph = np.stack([-np.sin(th) * np.sin(ph), np.sin(th) * np.cos(ph), np.zeros_like(th)], axis=-1)
-        omega, var, domega, dvar = self.warps(p)
+        omega, var, domega, dvar = frame
         # d ν / d z of the logistic scale (params)
         frac = 1.0 / (1.0 + np.exp(-np.clip(z[:nf], -30, 30)))
         dnu_dz = (p[:nf] * self.log_span * frac * (1.0 - frac))[:, None, None]
@@ -457,7 +460,7 @@ class _Model:
         ratio = np.divide(ang, sin, out=np.ones_like(ang), where=ang > 1e-4)
         scale = g * ratio / var
         # ν moves both the warp (ω) and the variance: dG/dv = G a² / 2v²
-        d_nu = (scale * (domega @ _dirs(p[nf:]).T) + g * (ang * ang) * (dvar / (2.0 * var * var))) * dnu_dz
+        d_nu = (scale * (domega @ lights.T) + g * (ang * ang) * (dvar / (2.0 * var * var))) * dnu_dz
         return d_nu, scale * (omega @ dl_dth.T), scale * (omega @ dl_dph.T)
 
     def jacobian(self, z: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
@@ -469,12 +472,11 @@ class _Model:
         columns, an angle its light's column in each block; all slopes are analytic
         (:meth:`_slopes`), from the lobes the residual evaluated.
         """
-        p, lobes, a, coef, r, ridge = self._at(z)
-        which = np.arange(z.size) if which is None else np.asarray(which)
+        p, lobes, a, coef, r, ridge, frame, lights = self._at(z)
         nf, off = self.nfilt, int(self.ambient)
         n, m = a.shape
         k = (m - off) // nf
-        d_nu, d_th, d_ph = self._slopes(z, p, lobes)
+        d_nu, d_th, d_ph = self._slopes(z, p, lobes, frame, lights)
         # dA c: a ν's column is its block times its amplitudes, an angle's the sum over filters
         # of its light's columns times theirs (θ and φ interleaved, as in z)
         c = coef[off:].reshape(nf, k)
@@ -487,7 +489,9 @@ class _Model:
         dat[rows, nf + 2 * np.arange(k)] = r @ d_th
         dat[rows, nf + 1 + 2 * np.arange(k)] = r @ d_ph
         free = np.flatnonzero(coef > 0.0)
-        dac, dar = dac[:, which], dat[free][:, which]
+        dar = dat[free]
+        if which is not None:
+            dac, dar = dac[:, which], dar[:, which]
         if free.size:
             af = a[:, free]
             gram = af.T @ af
