@@ -127,49 +127,6 @@ inline int may_beat(float e, float cc, float b)
 
 #define CONE_DOT(a, b) ((a).x * (b).x + (a).y * (b).y + (a).z * (b).z)
 
-/* The largest (x - o) . n over the 8 corners x of a box and the unit n
- * within the query cone (ct, angle with cosine and sine cst): |y| cos(max(0,
- * a - beta)) with y = x - o and cos a = y . ct / |y|.  The box is the hull of
- * its corners, so this bounds what any of its points y gives any pixel of the
- * query block, less o . n.  With o = 0 it bounds the products themselves;
- * with o the point of a pair every pixel of the block has evaluated (its
- * incumbent, block_incumbents) it is tight to second order: a block whose
- * points all lie under the incumbent's tangent plane cannot win. */
-inline float box_cone_bound(__global const float4 *box, float3 o, float4 ct, float2 cst)
-{
-    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
-    const float3 u = (float3)(a1.x, a1.y, a1.z) * a1.w, v = (float3)(a2.x, a2.y, a2.z) * a2.w,
-                 z = (float3)(a3.x, a3.y, a3.z) * a3.w;
-    const float3 cc = (float3)(c.x, c.y, c.z) - o;
-    float best = -INF_F;
-    for (int corner = 0; corner < 8; ++corner) {
-        const float3 x = cc + ((corner & 1) ? u : -u) + ((corner & 2) ? v : -v) + ((corner & 4) ? z : -z);
-        const float d = CONE_DOT(x, ct), l2 = CONE_DOT(x, x);
-        const float len = sqrt_f(l2), s2 = l2 - d * d;
-        const float r = d >= len * cst.x ? len : d * cst.x + (s2 > 0.0f ? sqrt_f(s2) : 0.0f) * cst.y;
-        best = r > best ? r : best;
-    }
-    return best;
-}
-
-/* Whether block k (box, largest value e) may beat, somewhere in the query
- * cone, the incumbent point o = w_q n_q of value scale ow (see
- * box_cone_bound).  The margin covers the float32 rounding of the products
- * on both sides; anything not finite (an infinite block or incumbent, an
- * overflow) keeps the block. */
-inline int beats_incumbent(__global const float4 *box, float e, float3 o, float ow, float4 ct, float chord)
-{
-    if (!(e < INF_F) || !(ow < INF_F)) return 1;
-    /* f(n) = (c - o) . n + sum_i h_i |a_i . n| at the cone's centre, plus its Lipschitz
-     * constant |c - o| + sum_i h_i times the largest distance of a unit n in the cone from it */
-    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
-    const float3 d = (float3)(c.x, c.y, c.z) - o;
-    const float f = CONE_DOT(d, ct) + a1.w * __builtin_fabsf(CONE_DOT(a1, ct))
-        + a2.w * __builtin_fabsf(CONE_DOT(a2, ct)) + a3.w * __builtin_fabsf(CONE_DOT(a3, ct));
-    const float lip = sqrt_f(CONE_DOT(d, d)) + a1.w + a2.w + a3.w;
-    return !(f + chord * lip <= -1e-5f * (e + ow));
-}
-
 /* One work item per query block T: the bound b_c that all its pixels reach
  * (and the block k_c that gives it), then the source blocks that may beat
  * it, found by descending from the super-blocks; the bound tightens as the
@@ -197,96 +154,6 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
     return may_beat(e0, cc, b0) || may_beat(e1, cc, b1) || may_beat(e2, cc, b2);
 }
 
-/* Upper bound on w_q (p . n_q) over block k's pixels for one direction p:
- * the support of its box (channel box), or the cone bound where the block
- * holds +inf (its box is infinite). */
-inline float block_bound(float3 p, float4 ck, float2 csk, float e, __global const float4 *box)
-{
-    if (!(e < INF_F))
-        return e * cos_closest(CONE_DOT(p, ck), 1.0f, 0.0f, csk.x, csk.y);
-    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
-    return CONE_DOT(p, c) + a1.w * __builtin_fabsf(CONE_DOT(p, a1)) + a2.w * __builtin_fabsf(CONE_DOT(p, a2))
-        + a3.w * __builtin_fabsf(CONE_DOT(p, a3));
-}
-
-/* Block k's pixels against direction p, raising each channel's best b_c and its pixel q_c. */
-#define INCUMBENT_EVAL(k) { \
-    const int q_end_ = (k) * SLOTS + pixels[k]; \
-    for (int q = (k) * SLOTS; q < q_end_; ++q) { \
-        const float d = p.x * nx[q] + p.y * ny[q] + p.z * nz[q]; \
-        const float v0 = w[q] * d, v1 = w[n + q] * d, v2 = w[2 * n + q] * d; \
-        if (v0 > b0) { b0 = v0; q0 = q; } \
-        if (v1 > b1) { b1 = v1; q1 = q; } \
-        if (v2 > b2) { b2 = v2; q2 = q; } } }
-
-/* One work item per block t: the exact winner of each channel at the
- * block's middle pixel, winner[c * nblocks + t], by branch and bound for
- * that one direction (so the query side adds no slack): the block itself
- * first, then the hyper-blocks, super-blocks and blocks whose bounds may
- * beat the best so far.  block_candidates and dilate_blocks use it as the
- * incumbent of the whole block (beats_incumbent). */
-__kernel void block_incumbents(const int n, const int nblocks, const int nsupers, const int nhypers,
-                               __global const float *nx, __global const float *ny,
-                               __global const float *nz, __global const float *w,
-                               __global const int *pixels,
-                               __global const float4 *cone, __global const float2 *cone_cs,
-                               __global const float *ext, __global const float4 *box,
-                               __global const float4 *scone, __global const float2 *scone_cs,
-                               __global const float *sext, __global const int *sstart,
-                               __global const float4 *hcone, __global const float2 *hcone_cs,
-                               __global const float *hext, __global const int *hstart,
-                               __global const float4 *sext_n, __global const int *sbest,
-                               __global const int *ext_q, __global const float4 *sbox,
-                               __global int *winner)
-{
-    const int t = get_global_id(0);
-    if (t >= nblocks) return;
-    const int mid = t * SLOTS + pixels[t] / 2;
-    const float4 p = (float4)(nx[mid], ny[mid], nz[mid], 0.0f);
-    const float2 point = (float2)(1.0f, 0.0f);   /* a cone of angle 0 */
-    float b0 = -INF_F, b1 = -INF_F, b2 = -INF_F;
-    int q0 = mid, q1 = mid, q2 = mid;
-    INCUMBENT_EVAL(t)
-    /* a start near the answer: each super-block's extreme pixel, a real pair */
-    for (int s = 0; s < nsupers; ++s) {
-        const float v0 = sext[s] * CONE_DOT(p, sext_n[s]);
-        const float v1 = sext[nsupers + s] * CONE_DOT(p, sext_n[nsupers + s]);
-        const float v2 = sext[2 * nsupers + s] * CONE_DOT(p, sext_n[2 * nsupers + s]);
-        if (v0 > b0) { b0 = v0; q0 = ext_q[sbest[s]]; }
-        if (v1 > b1) { b1 = v1; q1 = ext_q[nblocks + sbest[nsupers + s]]; }
-        if (v2 > b2) { b2 = v2; q2 = ext_q[2 * nblocks + sbest[2 * nsupers + s]]; }
-    }
-    /* and the blocks of those pixels, whole: the bests are then near the answer before the descent */
-    const int s0 = q0 / SLOTS, s1 = q1 / SLOTS, s2 = q2 / SLOTS;
-    if (s0 != t) INCUMBENT_EVAL(s0)
-    if (s1 != t && s1 != s0) INCUMBENT_EVAL(s1)
-    if (s2 != t && s2 != s0 && s2 != s1) INCUMBENT_EVAL(s2)
-    for (int h = 0; h < nhypers; ++h) {
-        if (!group_may_beat(p, point, hcone[h], hcone_cs[h], hext[h], hext[nhypers + h], hext[2 * nhypers + h],
-                            b0, b1, b2))
-            continue;
-        for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
-            if (!(block_bound(p.xyz, scone[s], scone_cs[s], sext[s], sbox + 4 * s) > b0
-                  || block_bound(p.xyz, scone[s], scone_cs[s], sext[nsupers + s], sbox + 4 * (nsupers + s)) > b1
-                  || block_bound(p.xyz, scone[s], scone_cs[s], sext[2 * nsupers + s],
-                                 sbox + 4 * (2 * nsupers + s)) > b2))
-                continue;
-            for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
-                if (k == t) continue;
-                const float4 ck = cone[k];
-                const float2 csk = cone_cs[k];
-                if (block_bound(p.xyz, ck, csk, ext[k], box + 4 * k) > b0
-                    || block_bound(p.xyz, ck, csk, ext[nblocks + k], box + 4 * (nblocks + k)) > b1
-                    || block_bound(p.xyz, ck, csk, ext[2 * nblocks + k], box + 4 * (2 * nblocks + k)) > b2)
-                    INCUMBENT_EVAL(k)
-            }
-        }
-    }
-    winner[t] = q0;
-    winner[nblocks + t] = q1;
-    winner[2 * nblocks + t] = q2;
-}
-
 __kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers,
                                const int t0, const int nquery, const int cap,
                                __global const float4 *cone, __global const float2 *cone_cs,
@@ -298,10 +165,6 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                                __global const float4 *hcone, __global const float2 *hcone_cs,
                                __global const float *hext, __global const float4 *hext_n,
                                __global const int *hbest, __global const int *hstart,
-                               const int npix, __global const float *nx, __global const float *ny,
-                               __global const float *nz, __global const float *w,
-                               __global const float4 *box, __global const int *winner,
-                               __global const float4 *sbox,
                                __global int *count, __global int *candidates)
 {
     const int i = get_global_id(0);
@@ -311,14 +174,6 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     const float2 cst = cone_cs[t];
     float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
     int k0 = t, k1 = t, k2 = t;
-    /* each channel's incumbent point w_q n_q (block_incumbents) */
-    const int i0 = winner[t], i1 = winner[nblocks + t], i2 = winner[2 * nblocks + t];
-    const float3 o0 = w[i0] * (float3)(nx[i0], ny[i0], nz[i0]);
-    const float3 o1 = w[npix + i1] * (float3)(nx[i1], ny[i1], nz[i1]);
-    const float3 o2 = w[2 * npix + i2] * (float3)(nx[i2], ny[i2], nz[i2]);
-    const float ow0 = w[i0], ow1 = w[npix + i1], ow2 = w[2 * npix + i2];
-    /* the largest distance of a unit normal in T's cone from its centre, rounded up */
-    const float chord = sqrt_f(2.0f * (1.0f - cst.x)) * (1.0f + 1e-5f) + 1e-6f;
     for (int h = 0; h < nhypers; ++h)
         REACH_GROUP(hext, hext_n, hbest, nhypers, h, 1)
     const int base = i * cap, limit = base + cap;
@@ -337,15 +192,9 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                           b0, b1, b2))
           continue;
       for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
-        {
-            const float cc = cos_closest(CONE_DOT(ct, scone[s]), cst.x, cst.y, scone_cs[s].x, scone_cs[s].y);
-            if (!((may_beat(sext[s], cc, b0) && beats_incumbent(sbox + 4 * s, sext[s], o0, ow0, ct, chord))
-                  || (may_beat(sext[nsupers + s], cc, b1)
-                      && beats_incumbent(sbox + 4 * (nsupers + s), sext[nsupers + s], o1, ow1, ct, chord))
-                  || (may_beat(sext[2 * nsupers + s], cc, b2)
-                      && beats_incumbent(sbox + 4 * (2 * nsupers + s), sext[2 * nsupers + s], o2, ow2, ct, chord))))
-                continue;
-        }
+        if (!group_may_beat(ct, cst, scone[s], scone_cs[s], sext[s], sext[nsupers + s], sext[2 * nsupers + s],
+                            b0, b1, b2))
+            continue;
         /* its best block lets every pixel of T reach this; that block is kept
          * below whatever the test says (an infinite bound beats nothing) */
         const float before0 = b0, before1 = b1, before2 = b2;
@@ -357,11 +206,8 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
             if (k == seed[0] || k == seed[1] || k == seed[2] || k == seed[3]) continue;
             const float cc = cos_closest(CONE_DOT(ct, cone[k]), cst.x, cst.y, cone_cs[k].x, cone_cs[k].y);
             if (!(k == q0 || k == q1 || k == q2
-                  || (may_beat(ext[k], cc, b0) && beats_incumbent(box + 4 * k, ext[k], o0, ow0, ct, chord))
-                  || (may_beat(ext[nblocks + k], cc, b1)
-                      && beats_incumbent(box + 4 * (nblocks + k), ext[nblocks + k], o1, ow1, ct, chord))
-                  || (may_beat(ext[2 * nblocks + k], cc, b2)
-                      && beats_incumbent(box + 4 * (2 * nblocks + k), ext[2 * nblocks + k], o2, ow2, ct, chord))))
+                  || may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
+                  || may_beat(ext[2 * nblocks + k], cc, b2)))
                 continue;
             if (n < limit) candidates[n] = k;
             ++n;
@@ -464,6 +310,27 @@ inline int channel_gains(float16 px, float16 py, float16 pz, float4 ck, float2 c
     return any16(e < INF_F ? box_gains16(px, py, pz, box, b) : cone_gains16(px, py, pz, ck, csk, e, b));
 }
 
+/* The largest x . n over the 8 corners x of a box and the unit n within the
+ * query cone (ct, angle with cosine and sine cst): |x| cos(max(0, a - beta))
+ * with cos a = x . ct / |x|.  The box is the hull of its corners, so this
+ * bounds what any of its points gives any pixel of the query block. */
+inline float box_cone_bound(__global const float4 *box, float4 ct, float2 cst)
+{
+    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
+    const float3 u = (float3)(a1.x, a1.y, a1.z) * a1.w, v = (float3)(a2.x, a2.y, a2.z) * a2.w,
+                 z = (float3)(a3.x, a3.y, a3.z) * a3.w;
+    const float3 cc = (float3)(c.x, c.y, c.z);
+    float best = -INF_F;
+    for (int corner = 0; corner < 8; ++corner) {
+        const float3 x = cc + ((corner & 1) ? u : -u) + ((corner & 2) ? v : -v) + ((corner & 4) ? z : -z);
+        const float d = CONE_DOT(x, ct), l2 = CONE_DOT(x, x);
+        const float len = sqrt_f(l2), s2 = l2 - d * d;
+        const float r = d >= len * cst.x ? len : d * cst.x + (s2 > 0.0f ? sqrt_f(s2) : 0.0f) * cst.y;
+        best = r > best ? r : best;
+    }
+    return best;
+}
+
 inline float min16(float16 x)
 {
     float8 a = x.lo < x.hi ? x.lo : x.hi;
@@ -516,20 +383,13 @@ inline float min16(float16 x)
 #define ANY_GAIN() (f0 || f1 || f2 || f3)
 #endif
 
-/* Source pixel q against every lane, all channels: a real pair, so a valid start. */
-#define SEED_STEP(q_) { \
-    const int q = (q_); \
-    const float qx = nx[q], qy = ny[q], qz = nz[q]; \
-    const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q]; \
-    FOR_LANES(LANES_STEP) }
-
 __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const int nquery,
                             __global const float *nx, __global const float *ny,
                             __global const float *nz, __global const float *w,
                             __global const float4 *cone, __global const float2 *cone_cs,
                             __global const float *ext, __global const float4 *box, const int cap,
                             __global const int *count, __global const int *candidates,
-                            __global const int *winner, __global float *out, __global int *work)
+                            __global float *out, __global int *work)
 {
     const int i = get_global_id(0);
     if (i >= nquery) return;
@@ -538,14 +398,7 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
     FOR_LANES(LANES_DECL)
     const float4 ct = cone[t];
     const float2 cst = cone_cs[t];
-    /* every lane starts from the block's incumbents, which the listing pruned against */
-    SEED_STEP(winner[t]) SEED_STEP(winner[nblocks + t]) SEED_STEP(winner[2 * nblocks + t])
-    float m0, m1, m2;   /* smallest lane bests, per channel */
-    {
-        float16 l0 = (float16)(INF_F), l1 = (float16)(INF_F), l2 = (float16)(INF_F);
-        FOR_LANES(LANES_MIN)
-        m0 = min16(l0); m1 = min16(l1); m2 = min16(l2);
-    }
+    float m0 = -INF_F, m1 = -INF_F, m2 = -INF_F;   /* smallest lane bests, per channel */
     const int c_end = i * cap + count[t];
     for (int c = i * cap; c < c_end; ++c) {
         const int k = candidates[c];
@@ -557,9 +410,9 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
         /* the whole block first, with scalars: a channel helps no lane if it
          * cannot beat the smallest lane best anywhere in the query cone */
         const float cc = cos_closest(CONE_DOT(ct, ck), cst.x, cst.y, csk.x, csk.y);
-        const int h0 = may_beat(e0, cc, m0) && !(e0 < INF_F && box_cone_bound(box0, (float3)(0.0f), ct, cst) <= m0);
-        const int h1 = may_beat(e1, cc, m1) && !(e1 < INF_F && box_cone_bound(box1, (float3)(0.0f), ct, cst) <= m1);
-        const int h2 = may_beat(e2, cc, m2) && !(e2 < INF_F && box_cone_bound(box2, (float3)(0.0f), ct, cst) <= m2);
+        const int h0 = may_beat(e0, cc, m0) && !(e0 < INF_F && box_cone_bound(box0, ct, cst) <= m0);
+        const int h1 = may_beat(e1, cc, m1) && !(e1 < INF_F && box_cone_bound(box1, ct, cst) <= m1);
+        const int h2 = may_beat(e2, cc, m2) && !(e2 < INF_F && box_cone_bound(box2, ct, cst) <= m2);
         if (!(h0 || h1 || h2))
             continue;
         ++tested;
@@ -584,8 +437,7 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
 __kernel void block_stats(const int nblocks, const int n, __global const int *count,
                           __global const float *nx, __global const float *ny,
                           __global const float *nz, __global const float *w,
-                          __global float *ext, __global float4 *ext_n, __global float *own,
-                          __global int *ext_q)
+                          __global float *ext, __global float4 *ext_n, __global float *own)
 {
     const int k = get_global_id(0);
     if (k >= nblocks) return;
@@ -602,7 +454,6 @@ __kernel void block_stats(const int nblocks, const int n, __global const int *co
         ext[c * nblocks + k] = hi;
         own[c * nblocks + k] = lo;
         ext_n[c * nblocks + k] = (float4)(nx[arg], ny[arg], nz[arg], 0.0f);
-        ext_q[c * nblocks + k] = arg;
     }
 }
 
@@ -701,49 +552,6 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
         const float3 centre = (float3)(mx, my, mz) + 0.5f * (lo1 + hi1) * a1 + 0.5f * (lo2 + hi2) * a2
             + 0.5f * (lo3 + hi3) * a3;
         out[0] = (float4)(centre, 0.0f);
-        out[1] = (float4)(a1, 0.5f * (hi1 - lo1) + pad);
-        out[2] = (float4)(a2, 0.5f * (hi2 - lo2) + pad);
-        out[3] = (float4)(a3, 0.5f * (hi3 - lo3) + pad);
-    }
-}
-
-/* One work item per super-block s: per channel c the box holding its blocks'
- * boxes (so every point w_q n_q of the super-block), in the frame of the
- * box of its best block, at sbox[4 * (c * S + s)] like block_boxes; widened
- * by slack * the largest value.  A channel whose largest value is infinite
- * gets an infinite box. */
-__kernel void super_boxes(const int nsupers, const int nblocks, const float slack,
-                          __global const int *sstart, __global const int *sbest,
-                          __global const float *sext, __global const float4 *box, __global float4 *sbox)
-{
-    const int s = get_global_id(0);
-    if (s >= nsupers) return;
-    for (int c = 0; c < 3; ++c) {
-        __global float4 *out = sbox + 4 * (c * nsupers + s);
-        const float e = sext[c * nsupers + s];
-        if (!(e < INF_F)) {
-            out[0] = (float4)(0.0f);
-            out[1] = (float4)(1.0f, 0.0f, 0.0f, INF_F);
-            out[2] = (float4)(0.0f, 1.0f, 0.0f, INF_F);
-            out[3] = (float4)(0.0f, 0.0f, 1.0f, INF_F);
-            continue;
-        }
-        __global const float4 *frame = box + 4 * (c * nblocks + sbest[c * nsupers + s]);
-        const float3 a1 = frame[1].xyz, a2 = frame[2].xyz, a3 = frame[3].xyz;
-        float lo1 = INF_F, hi1 = -INF_F, lo2 = INF_F, hi2 = -INF_F, lo3 = INF_F, hi3 = -INF_F;
-        for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
-            __global const float4 *b = box + 4 * (c * nblocks + k);
-            const float3 cc = b[0].xyz, u = b[1].xyz * b[1].w, v = b[2].xyz * b[2].w, z = b[3].xyz * b[3].w;
-#define SPAN(a, lo, hi) { \
-            const float m_ = CONE_DOT(cc, a); \
-            const float r_ = __builtin_fabsf(CONE_DOT(u, a)) + __builtin_fabsf(CONE_DOT(v, a)) \
-                + __builtin_fabsf(CONE_DOT(z, a)); \
-            lo = m_ - r_ < lo ? m_ - r_ : lo; hi = m_ + r_ > hi ? m_ + r_ : hi; }
-            SPAN(a1, lo1, hi1) SPAN(a2, lo2, hi2) SPAN(a3, lo3, hi3)
-#undef SPAN
-        }
-        const float pad = slack * e + 1e-30f;
-        out[0] = (float4)(0.5f * (lo1 + hi1) * a1 + 0.5f * (lo2 + hi2) * a2 + 0.5f * (lo3 + hi3) * a3, 0.0f);
         out[1] = (float4)(a1, 0.5f * (hi1 - lo1) + pad);
         out[2] = (float4)(a2, 0.5f * (hi2 - lo2) + pad);
         out[3] = (float4)(a3, 0.5f * (hi3 - lo3) + pad);

@@ -182,12 +182,7 @@ class Morphology:
         buffers = self._geometry(geo)
         kernels = self.kernels
         nblocks, nsupers, nhypers = geo.nblocks, geo.nsupers, geo.nhypers
-        s = {
-            "ext": self._new(3 * nblocks),
-            "own": self._new(3 * nblocks),
-            "ext_n": self._new(12 * nblocks),
-            "ext_q": self._new(3 * nblocks),
-        }
+        s = {"ext": self._new(3 * nblocks), "own": self._new(3 * nblocks), "ext_n": self._new(12 * nblocks)}
         kernels["block_stats"](
             self.queue,
             (round_up(nblocks, 16),),
@@ -202,7 +197,6 @@ class Morphology:
             s["ext"],
             s["ext_n"],
             s["own"],
-            s["ext_q"],
         )
         s.update(sext=self._new(3 * nsupers), sext_n=self._new(12 * nsupers), sbest=self._new(3 * nsupers))
         kernels["group_stats"](
@@ -258,46 +252,6 @@ class Morphology:
         )
         return out
 
-    def _incumbents(
-        self, geo: DiskGeometry, w_buf: cl.Buffer, s: dict, box_buf: cl.Buffer, sbox_buf: cl.Buffer
-    ) -> cl.Buffer:
-        """Per channel and block, the source pixel that wins at the block's middle pixel
-        (``block_incumbents``): (3, K) int32 on the device."""
-        buffers = self._geometry(geo)
-        winner = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * 3 * geo.nblocks)
-        self.kernels["block_incumbents"](
-            self.queue,
-            (round_up(geo.nblocks, TILE_LOCAL),),
-            (TILE_LOCAL,),
-            np.int32(geo.nblocks * geo.slots),
-            np.int32(geo.nblocks),
-            np.int32(geo.nsupers),
-            np.int32(geo.nhypers),
-            buffers["pnx"],
-            buffers["pny"],
-            buffers["pnz"],
-            w_buf,
-            buffers["count"],
-            buffers["cone"],
-            buffers["cone_cs"],
-            s["ext"],
-            box_buf,
-            buffers["scone"],
-            buffers["scone_cs"],
-            s["sext"],
-            buffers["sstart"],
-            buffers["hcone"],
-            buffers["hcone_cs"],
-            s["hext"],
-            buffers["hstart"],
-            s["sext_n"],
-            s["sbest"],
-            s["ext_q"],
-            sbox_buf,
-            winner,
-        )
-        return winner
-
     def _dilate(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
         """D(w)(p) = max_q w_q (n_p·n_q) by branch and bound, w ≥ 0 (+inf allowed), padded layout.
 
@@ -321,21 +275,6 @@ class Morphology:
         cap = min(nblocks, max(INITIAL_CAP, self._cap_hint.get(_hint_key(geo), 0)))
         room = max(CANDIDATE_SLAB_BYTES // 4, cap)
         candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
-        sbox_buf = self._new(3 * 16 * geo.nsupers)
-        kernels["super_boxes"](
-            self.queue,
-            (round_up(geo.nsupers, 16),),
-            (16,),
-            np.int32(geo.nsupers),
-            np.int32(nblocks),
-            np.float32(BOX_SLACK),
-            buffers["sstart"],
-            s["sbest"],
-            s["sext"],
-            box_buf,
-            sbox_buf,
-        )
-        winner = self._incumbents(geo, w_buf, s, box_buf, sbox_buf)
         t0 = 0
         while t0 < nblocks:
             nquery = min(nblocks - t0, room // cap)
@@ -366,14 +305,6 @@ class Morphology:
                 s["hext_n"],
                 s["hbest"],
                 buffers["hstart"],
-                np.int32(n),
-                buffers["pnx"],
-                buffers["pny"],
-                buffers["pnz"],
-                w_buf,
-                box_buf,
-                winner,
-                sbox_buf,
                 count_buf,
                 candidates,
             )
@@ -406,7 +337,6 @@ class Morphology:
                 np.int32(cap),
                 count_buf,
                 candidates,
-                winner,
                 out_buf,
                 work_buf,
             )
