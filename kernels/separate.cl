@@ -28,6 +28,10 @@
  *    the survivors are tested per pixel against an oriented box around each
  *    block's points w_q n_q (a second-order bound), and evaluated exactly, by
  *    the same products as the reference, so both agree to float rounding.
+ *    Each query block also has an incumbent per channel (block_incumbents),
+ *    a real pair that all its pixels start from; a source block whose box
+ *    lies under the incumbent's tangent plane over the query block's cone is
+ *    not listed (a second-order test, where the cone bounds are first order).
  *    Only the dilation runs this way; the erosion is 1 / D(1 / v) (see
  *    dilate_blocks).
  */
@@ -127,6 +131,79 @@ inline int may_beat(float e, float cc, float b)
 
 #define CONE_DOT(a, b) ((a).x * (b).x + (a).y * (b).y + (a).z * (b).z)
 
+/* Whether block k (box, largest value e) may beat, somewhere in the query
+ * cone (centre ct; chord: how far a unit normal in it can be from ct), the
+ * incumbent point o = w_q n_q of value ow that every pixel of the query block
+ * has evaluated (block_incumbents).  The block cannot if its box's support
+ * less o . n stays below 0 over the cone: all its points lie under the
+ * incumbent's tangent plane there.  Near the incumbent the box is small and
+ * so is this bound, so the test is second order in the block's size where
+ * the cone test is first order.  The margin covers the float32 rounding of
+ * the products on both sides; anything not finite (an infinite block or
+ * incumbent, an overflow) keeps the block. */
+inline int beats_incumbent(__global const float4 *box, float e, float3 o, float ow, float4 ct, float chord)
+{
+    if (!(e < INF_F) || !(ow < INF_F)) return 1;
+    /* f(n) = (c - o) . n + sum_i h_i |a_i . n| at the cone's centre, plus its Lipschitz
+     * constant |c - o| + sum_i h_i times the largest distance of a unit n in the cone from it */
+    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
+    const float3 d = (float3)(c.x, c.y, c.z) - o;
+    const float f = CONE_DOT(d, ct) + a1.w * __builtin_fabsf(CONE_DOT(a1, ct))
+        + a2.w * __builtin_fabsf(CONE_DOT(a2, ct)) + a3.w * __builtin_fabsf(CONE_DOT(a3, ct));
+    const float lip = sqrt_f(CONE_DOT(d, d)) + a1.w + a2.w + a3.w;
+    return !(f + chord * lip <= -1e-5f * (e + ow));
+}
+
+/* Block k's pixels against direction p, raising each channel's best b_c and its pixel q_c. */
+#define INCUMBENT_EVAL(k) { \
+    const int q_end_ = (k) * SLOTS + pixels[k]; \
+    for (int q = (k) * SLOTS; q < q_end_; ++q) { \
+        const float d = p.x * nx[q] + p.y * ny[q] + p.z * nz[q]; \
+        const float v0 = w[q] * d, v1 = w[n + q] * d, v2 = w[2 * n + q] * d; \
+        if (v0 > b0) { b0 = v0; q0 = q; } \
+        if (v1 > b1) { b1 = v1; q1 = q; } \
+        if (v2 > b2) { b2 = v2; q2 = q; } } }
+
+/* One work item per block t: per channel, a source pixel that does well at
+ * the block's middle pixel p, winner[c * nblocks + t]: the best of the
+ * block's own pixels, of each super-block's extreme pixel, and of the pixels
+ * of the blocks holding the best of those.  It is a real pair, not always
+ * the winner; block_candidates drops the blocks that cannot beat it
+ * (beats_incumbent) and dilate_blocks starts every lane from it, so a
+ * better incumbent only shortens the lists.  Measured: a full branch and
+ * bound for p, or climbing to the neighbouring blocks, found better ones
+ * but cost more than the shorter lists saved. */
+__kernel void block_incumbents(const int n, const int nblocks, const int nsupers,
+                               __global const float *nx, __global const float *ny,
+                               __global const float *nz, __global const float *w,
+                               __global const int *pixels, __global const float *sext,
+                               __global const float4 *sext_n, __global const int *sbest,
+                               __global const int *ext_q, __global int *winner)
+{
+    const int t = get_global_id(0);
+    if (t >= nblocks) return;
+    const int mid = t * SLOTS + pixels[t] / 2;
+    const float4 p = (float4)(nx[mid], ny[mid], nz[mid], 0.0f);
+    float b0 = -INF_F, b1 = -INF_F, b2 = -INF_F;
+    int q0 = mid, q1 = mid, q2 = mid;
+    INCUMBENT_EVAL(t)
+    for (int s = 0; s < nsupers; ++s) {
+        const float v0 = sext[s] * CONE_DOT(p, sext_n[s]);
+        const float v1 = sext[nsupers + s] * CONE_DOT(p, sext_n[nsupers + s]);
+        const float v2 = sext[2 * nsupers + s] * CONE_DOT(p, sext_n[2 * nsupers + s]);
+        if (v0 > b0) { b0 = v0; q0 = ext_q[sbest[s]]; }
+        if (v1 > b1) { b1 = v1; q1 = ext_q[nblocks + sbest[nsupers + s]]; }
+        if (v2 > b2) { b2 = v2; q2 = ext_q[2 * nblocks + sbest[2 * nsupers + s]]; }
+    }
+    const int k0 = q0 / SLOTS, k1 = q1 / SLOTS, k2 = q2 / SLOTS;
+    if (k0 != t) INCUMBENT_EVAL(k0)
+    if (k1 != t && k1 != k0) INCUMBENT_EVAL(k1)
+    if (k2 != t && k2 != k0 && k2 != k1) INCUMBENT_EVAL(k2)
+    winner[t] = q0;
+    winner[nblocks + t] = q1;
+    winner[2 * nblocks + t] = q2;
+}
+
 /* One work item per query block T: the bound b_c that all its pixels reach
  * (and the block k_c that gives it), then the source blocks that may beat
  * it, found by descending from the super-blocks; the bound tightens as the
@@ -134,7 +211,9 @@ inline int may_beat(float e, float cc, float b)
  * are listed in T's slab candidates[(T - t0) * cap ...] (query blocks t0 ..
  * t0 + nquery - 1 run in one launch), T and the final k_c first
  * so that the evaluation starts from a good bound; count[T] says how many
- * there are, even past cap (the caller then runs it again with a larger cap). */
+ * there are, even past cap (the caller then runs it again with a larger cap).
+ * A block or super-block is also dropped when it cannot beat T's incumbent
+ * in any channel it might beat the bound in (beats_incumbent). */
 /* The bound every pixel of the query block (cone ct, cst) reaches through
  * group g's extreme pixel, per channel, raising b_c (and its block k_c). */
 #define REACH_GROUP(gext_, gext_n_, gbest_, count_, g, set_k) { \
@@ -165,6 +244,10 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                                __global const float4 *hcone, __global const float2 *hcone_cs,
                                __global const float *hext, __global const float4 *hext_n,
                                __global const int *hbest, __global const int *hstart,
+                               const int npix, __global const float *nx, __global const float *ny,
+                               __global const float *nz, __global const float *w,
+                               __global const float4 *box, __global const int *winner,
+                               __global const float4 *sbox,
                                __global int *count, __global int *candidates)
 {
     const int i = get_global_id(0);
@@ -174,6 +257,14 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     const float2 cst = cone_cs[t];
     float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
     int k0 = t, k1 = t, k2 = t;
+    /* each channel's incumbent point w_q n_q (block_incumbents) */
+    const int i0 = winner[t], i1 = winner[nblocks + t], i2 = winner[2 * nblocks + t];
+    const float3 o0 = w[i0] * (float3)(nx[i0], ny[i0], nz[i0]);
+    const float3 o1 = w[npix + i1] * (float3)(nx[i1], ny[i1], nz[i1]);
+    const float3 o2 = w[2 * npix + i2] * (float3)(nx[i2], ny[i2], nz[i2]);
+    const float ow0 = w[i0], ow1 = w[npix + i1], ow2 = w[2 * npix + i2];
+    /* the largest distance of a unit normal in T's cone from its centre, rounded up */
+    const float chord = sqrt_f(2.0f * (1.0f - cst.x)) * (1.0f + 1e-5f) + 1e-6f;
     for (int h = 0; h < nhypers; ++h)
         REACH_GROUP(hext, hext_n, hbest, nhypers, h, 1)
     const int base = i * cap, limit = base + cap;
@@ -192,9 +283,15 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                           b0, b1, b2))
           continue;
       for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
-        if (!group_may_beat(ct, cst, scone[s], scone_cs[s], sext[s], sext[nsupers + s], sext[2 * nsupers + s],
-                            b0, b1, b2))
-            continue;
+        {
+            const float cc = cos_closest(CONE_DOT(ct, scone[s]), cst.x, cst.y, scone_cs[s].x, scone_cs[s].y);
+            if (!((may_beat(sext[s], cc, b0) && beats_incumbent(sbox + 4 * s, sext[s], o0, ow0, ct, chord))
+                  || (may_beat(sext[nsupers + s], cc, b1)
+                      && beats_incumbent(sbox + 4 * (nsupers + s), sext[nsupers + s], o1, ow1, ct, chord))
+                  || (may_beat(sext[2 * nsupers + s], cc, b2)
+                      && beats_incumbent(sbox + 4 * (2 * nsupers + s), sext[2 * nsupers + s], o2, ow2, ct, chord))))
+                continue;
+        }
         /* its best block lets every pixel of T reach this; that block is kept
          * below whatever the test says (an infinite bound beats nothing) */
         const float before0 = b0, before1 = b1, before2 = b2;
@@ -206,8 +303,11 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
             if (k == seed[0] || k == seed[1] || k == seed[2] || k == seed[3]) continue;
             const float cc = cos_closest(CONE_DOT(ct, cone[k]), cst.x, cst.y, cone_cs[k].x, cone_cs[k].y);
             if (!(k == q0 || k == q1 || k == q2
-                  || may_beat(ext[k], cc, b0) || may_beat(ext[nblocks + k], cc, b1)
-                  || may_beat(ext[2 * nblocks + k], cc, b2)))
+                  || (may_beat(ext[k], cc, b0) && beats_incumbent(box + 4 * k, ext[k], o0, ow0, ct, chord))
+                  || (may_beat(ext[nblocks + k], cc, b1)
+                      && beats_incumbent(box + 4 * (nblocks + k), ext[nblocks + k], o1, ow1, ct, chord))
+                  || (may_beat(ext[2 * nblocks + k], cc, b2)
+                      && beats_incumbent(box + 4 * (2 * nblocks + k), ext[2 * nblocks + k], o2, ow2, ct, chord))))
                 continue;
             if (n < limit) candidates[n] = k;
             ++n;
@@ -383,13 +483,20 @@ inline float min16(float16 x)
 #define ANY_GAIN() (f0 || f1 || f2 || f3)
 #endif
 
+/* Source pixel q against every lane, all channels: a real pair, so a valid start. */
+#define SEED_STEP(q_) { \
+    const int q = (q_); \
+    const float qx = nx[q], qy = ny[q], qz = nz[q]; \
+    const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q]; \
+    FOR_LANES(LANES_STEP) }
+
 __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const int nquery,
                             __global const float *nx, __global const float *ny,
                             __global const float *nz, __global const float *w,
                             __global const float4 *cone, __global const float2 *cone_cs,
                             __global const float *ext, __global const float4 *box, const int cap,
                             __global const int *count, __global const int *candidates,
-                            __global float *out, __global int *work)
+                            __global const int *winner, __global float *out, __global int *work)
 {
     const int i = get_global_id(0);
     if (i >= nquery) return;
@@ -398,7 +505,14 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
     FOR_LANES(LANES_DECL)
     const float4 ct = cone[t];
     const float2 cst = cone_cs[t];
-    float m0 = -INF_F, m1 = -INF_F, m2 = -INF_F;   /* smallest lane bests, per channel */
+    /* every lane starts from the block's incumbents, which the listing pruned against */
+    SEED_STEP(winner[t]) SEED_STEP(winner[nblocks + t]) SEED_STEP(winner[2 * nblocks + t])
+    float m0, m1, m2;   /* smallest lane bests, per channel */
+    {
+        float16 l0 = (float16)(INF_F), l1 = (float16)(INF_F), l2 = (float16)(INF_F);
+        FOR_LANES(LANES_MIN)
+        m0 = min16(l0); m1 = min16(l1); m2 = min16(l2);
+    }
     const int c_end = i * cap + count[t];
     for (int c = i * cap; c < c_end; ++c) {
         const int k = candidates[c];
@@ -437,7 +551,8 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
 __kernel void block_stats(const int nblocks, const int n, __global const int *count,
                           __global const float *nx, __global const float *ny,
                           __global const float *nz, __global const float *w,
-                          __global float *ext, __global float4 *ext_n, __global float *own)
+                          __global float *ext, __global float4 *ext_n, __global float *own,
+                          __global int *ext_q)
 {
     const int k = get_global_id(0);
     if (k >= nblocks) return;
@@ -454,6 +569,7 @@ __kernel void block_stats(const int nblocks, const int n, __global const int *co
         ext[c * nblocks + k] = hi;
         own[c * nblocks + k] = lo;
         ext_n[c * nblocks + k] = (float4)(nx[arg], ny[arg], nz[arg], 0.0f);
+        ext_q[c * nblocks + k] = arg;
     }
 }
 
@@ -552,6 +668,49 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
         const float3 centre = (float3)(mx, my, mz) + 0.5f * (lo1 + hi1) * a1 + 0.5f * (lo2 + hi2) * a2
             + 0.5f * (lo3 + hi3) * a3;
         out[0] = (float4)(centre, 0.0f);
+        out[1] = (float4)(a1, 0.5f * (hi1 - lo1) + pad);
+        out[2] = (float4)(a2, 0.5f * (hi2 - lo2) + pad);
+        out[3] = (float4)(a3, 0.5f * (hi3 - lo3) + pad);
+    }
+}
+
+/* One work item per super-block s: per channel c the box holding its blocks'
+ * boxes (so every point w_q n_q of the super-block), in the frame of the
+ * box of its best block, at sbox[4 * (c * S + s)] like block_boxes; widened
+ * by slack * the largest value.  A channel whose largest value is infinite
+ * gets an infinite box. */
+__kernel void super_boxes(const int nsupers, const int nblocks, const float slack,
+                          __global const int *sstart, __global const int *sbest,
+                          __global const float *sext, __global const float4 *box, __global float4 *sbox)
+{
+    const int s = get_global_id(0);
+    if (s >= nsupers) return;
+    for (int c = 0; c < 3; ++c) {
+        __global float4 *out = sbox + 4 * (c * nsupers + s);
+        const float e = sext[c * nsupers + s];
+        if (!(e < INF_F)) {
+            out[0] = (float4)(0.0f);
+            out[1] = (float4)(1.0f, 0.0f, 0.0f, INF_F);
+            out[2] = (float4)(0.0f, 1.0f, 0.0f, INF_F);
+            out[3] = (float4)(0.0f, 0.0f, 1.0f, INF_F);
+            continue;
+        }
+        __global const float4 *frame = box + 4 * (c * nblocks + sbest[c * nsupers + s]);
+        const float3 a1 = frame[1].xyz, a2 = frame[2].xyz, a3 = frame[3].xyz;
+        float lo1 = INF_F, hi1 = -INF_F, lo2 = INF_F, hi2 = -INF_F, lo3 = INF_F, hi3 = -INF_F;
+        for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
+            __global const float4 *b = box + 4 * (c * nblocks + k);
+            const float3 cc = b[0].xyz, u = b[1].xyz * b[1].w, v = b[2].xyz * b[2].w, z = b[3].xyz * b[3].w;
+#define SPAN(a, lo, hi) { \
+            const float m_ = CONE_DOT(cc, a); \
+            const float r_ = __builtin_fabsf(CONE_DOT(u, a)) + __builtin_fabsf(CONE_DOT(v, a)) \
+                + __builtin_fabsf(CONE_DOT(z, a)); \
+            lo = m_ - r_ < lo ? m_ - r_ : lo; hi = m_ + r_ > hi ? m_ + r_ : hi; }
+            SPAN(a1, lo1, hi1) SPAN(a2, lo2, hi2) SPAN(a3, lo3, hi3)
+#undef SPAN
+        }
+        const float pad = slack * e + 1e-30f;
+        out[0] = (float4)(0.5f * (lo1 + hi1) * a1 + 0.5f * (lo2 + hi2) * a2 + 0.5f * (lo3 + hi3) * a3, 0.0f);
         out[1] = (float4)(a1, 0.5f * (hi1 - lo1) + pad);
         out[2] = (float4)(a2, 0.5f * (hi2 - lo2) + pad);
         out[3] = (float4)(a3, 0.5f * (hi3 - lo3) + pad);

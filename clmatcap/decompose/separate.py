@@ -25,8 +25,12 @@ Two exact evaluations share ``kernels/separate.cl``:
     side reaches the kernel as the ``-DBLOCK`` build option; 4 and 8 are
     supported and give the same result).  The erosion runs as a dilation of
     reciprocals, and a dilation is the support function of the points
-    w_q n_q.  Cone bounds (first order in the block's size) list, per query
-    block, the source blocks that may matter; an oriented box round each
+    w_q n_q.  Each query block first gets an incumbent per channel, a source
+    pixel that does well at its middle pixel.  Cone bounds (first order in
+    the block's size) and the incumbent's tangent plane (second order: a
+    source block whose box lies under it over the query block's cone cannot
+    win) list, per query block, the source blocks that may matter, and every
+    pixel starts from the incumbents' own products; an oriented box round each
     source block's points (second order near the direction in which the
     block wins) then tests them against each query pixel's best so far, so
     only the few blocks round each winner are evaluated, with the
@@ -182,7 +186,12 @@ class Morphology:
         buffers = self._geometry(geo)
         kernels = self.kernels
         nblocks, nsupers, nhypers = geo.nblocks, geo.nsupers, geo.nhypers
-        s = {"ext": self._new(3 * nblocks), "own": self._new(3 * nblocks), "ext_n": self._new(12 * nblocks)}
+        s = {
+            "ext": self._new(3 * nblocks),
+            "own": self._new(3 * nblocks),
+            "ext_n": self._new(12 * nblocks),
+            "ext_q": self._new(3 * nblocks),
+        }
         kernels["block_stats"](
             self.queue,
             (round_up(nblocks, 16),),
@@ -197,6 +206,7 @@ class Morphology:
             s["ext"],
             s["ext_n"],
             s["own"],
+            s["ext_q"],
         )
         s.update(sext=self._new(3 * nsupers), sext_n=self._new(12 * nsupers), sbest=self._new(3 * nsupers))
         kernels["group_stats"](
@@ -252,6 +262,50 @@ class Morphology:
         )
         return out
 
+    def _super_boxes(self, geo: DiskGeometry, s: dict, box_buf: cl.Buffer) -> cl.Buffer:
+        """Per channel and super-block, a box holding its blocks' boxes (see super_boxes)."""
+        buffers = self._geometry(geo)
+        out = self._new(3 * 16 * geo.nsupers)
+        self.kernels["super_boxes"](
+            self.queue,
+            (round_up(geo.nsupers, 16),),
+            (16,),
+            np.int32(geo.nsupers),
+            np.int32(geo.nblocks),
+            np.float32(BOX_SLACK),
+            buffers["sstart"],
+            s["sbest"],
+            s["sext"],
+            box_buf,
+            out,
+        )
+        return out
+
+    def _incumbents(self, geo: DiskGeometry, w_buf: cl.Buffer, s: dict) -> cl.Buffer:
+        """Per channel and block, a source pixel that does well at the block's middle pixel
+        (``block_incumbents``): (3, K) int32 on the device."""
+        buffers = self._geometry(geo)
+        winner = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * 3 * geo.nblocks)
+        self.kernels["block_incumbents"](
+            self.queue,
+            (round_up(geo.nblocks, TILE_LOCAL),),
+            (TILE_LOCAL,),
+            np.int32(geo.nblocks * geo.slots),
+            np.int32(geo.nblocks),
+            np.int32(geo.nsupers),
+            buffers["pnx"],
+            buffers["pny"],
+            buffers["pnz"],
+            w_buf,
+            buffers["count"],
+            s["sext"],
+            s["sext_n"],
+            s["sbest"],
+            s["ext_q"],
+            winner,
+        )
+        return winner
+
     def _dilate(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
         """D(w)(p) = max_q w_q (n_p·n_q) by branch and bound, w ≥ 0 (+inf allowed), padded layout.
 
@@ -275,6 +329,8 @@ class Morphology:
         cap = min(nblocks, max(INITIAL_CAP, self._cap_hint.get(_hint_key(geo), 0)))
         room = max(CANDIDATE_SLAB_BYTES // 4, cap)
         candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
+        sbox_buf = self._super_boxes(geo, s, box_buf)
+        winner = self._incumbents(geo, w_buf, s)
         t0 = 0
         while t0 < nblocks:
             nquery = min(nblocks - t0, room // cap)
@@ -305,6 +361,14 @@ class Morphology:
                 s["hext_n"],
                 s["hbest"],
                 buffers["hstart"],
+                np.int32(n),
+                buffers["pnx"],
+                buffers["pny"],
+                buffers["pnz"],
+                w_buf,
+                box_buf,
+                winner,
+                sbox_buf,
                 count_buf,
                 candidates,
             )
@@ -337,6 +401,7 @@ class Morphology:
                 np.int32(cap),
                 count_buf,
                 candidates,
+                winner,
                 out_buf,
                 work_buf,
             )
