@@ -154,56 +154,6 @@ inline int beats_incumbent(__global const float4 *box, float e, float3 o, float 
     return !(f + chord * lip <= -1e-5f * (e + ow));
 }
 
-/* Block k's pixels against direction p, raising each channel's best b_c and its pixel q_c. */
-#define INCUMBENT_EVAL(k) { \
-    const int q_end_ = (k) * SLOTS + pixels[k]; \
-    for (int q = (k) * SLOTS; q < q_end_; ++q) { \
-        const float d = p.x * nx[q] + p.y * ny[q] + p.z * nz[q]; \
-        const float v0 = w[q] * d, v1 = w[n + q] * d, v2 = w[2 * n + q] * d; \
-        if (v0 > b0) { b0 = v0; q0 = q; } \
-        if (v1 > b1) { b1 = v1; q1 = q; } \
-        if (v2 > b2) { b2 = v2; q2 = q; } } }
-
-/* One work item per block t: per channel, a source pixel that does well at
- * the block's middle pixel p, winner[c * nblocks + t]: the best of the
- * block's own pixels, of each super-block's extreme pixel, and of the pixels
- * of the blocks holding the best of those.  It is a real pair, not always
- * the winner; block_candidates drops the blocks that cannot beat it
- * (beats_incumbent) and dilate_blocks starts every lane from it, so a
- * better incumbent only shortens the lists.  Measured: a full branch and
- * bound for p, or climbing to the neighbouring blocks, found better ones
- * but cost more than the shorter lists saved. */
-__kernel void block_incumbents(const int n, const int nblocks, const int nsupers,
-                               __global const float *nx, __global const float *ny,
-                               __global const float *nz, __global const float *w,
-                               __global const int *pixels, __global const float *sext,
-                               __global const float4 *sext_n, __global const int *sbest,
-                               __global const int *ext_q, __global int *winner)
-{
-    const int t = get_global_id(0);
-    if (t >= nblocks) return;
-    const int mid = t * SLOTS + pixels[t] / 2;
-    const float4 p = (float4)(nx[mid], ny[mid], nz[mid], 0.0f);
-    float b0 = -INF_F, b1 = -INF_F, b2 = -INF_F;
-    int q0 = mid, q1 = mid, q2 = mid;
-    INCUMBENT_EVAL(t)
-    for (int s = 0; s < nsupers; ++s) {
-        const float v0 = sext[s] * CONE_DOT(p, sext_n[s]);
-        const float v1 = sext[nsupers + s] * CONE_DOT(p, sext_n[nsupers + s]);
-        const float v2 = sext[2 * nsupers + s] * CONE_DOT(p, sext_n[2 * nsupers + s]);
-        if (v0 > b0) { b0 = v0; q0 = ext_q[sbest[s]]; }
-        if (v1 > b1) { b1 = v1; q1 = ext_q[nblocks + sbest[nsupers + s]]; }
-        if (v2 > b2) { b2 = v2; q2 = ext_q[2 * nblocks + sbest[2 * nsupers + s]]; }
-    }
-    const int k0 = q0 / SLOTS, k1 = q1 / SLOTS, k2 = q2 / SLOTS;
-    if (k0 != t) INCUMBENT_EVAL(k0)
-    if (k1 != t && k1 != k0) INCUMBENT_EVAL(k1)
-    if (k2 != t && k2 != k0 && k2 != k1) INCUMBENT_EVAL(k2)
-    winner[t] = q0;
-    winner[nblocks + t] = q1;
-    winner[2 * nblocks + t] = q2;
-}
-
 /* One work item per query block T: the bound b_c that all its pixels reach
  * (and the block k_c that gives it), then the source blocks that may beat
  * it, found by descending from the super-blocks; the bound tightens as the
@@ -231,6 +181,66 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
 {
     const float cc = cos_closest(CONE_DOT(ct, gc), cst.x, cst.y, gcs.x, gcs.y);
     return may_beat(e0, cc, b0) || may_beat(e1, cc, b1) || may_beat(e2, cc, b2);
+}
+
+/* Block k's pixels against direction p, raising each channel's best b_c and its pixel q_c. */
+#define INCUMBENT_EVAL(k) { \
+    const int q_end_ = (k) * SLOTS + pixels[k]; \
+    for (int q = (k) * SLOTS; q < q_end_; ++q) { \
+        const float d = p.x * nx[q] + p.y * ny[q] + p.z * nz[q]; \
+        const float v0 = w[q] * d, v1 = w[n + q] * d, v2 = w[2 * n + q] * d; \
+        if (v0 > b0) { b0 = v0; q0 = q; } \
+        if (v1 > b1) { b1 = v1; q1 = q; } \
+        if (v2 > b2) { b2 = v2; q2 = q; } } }
+
+/* One work item per block t: per channel, a source pixel that does well at
+ * the block's middle pixel p, winner[c * nblocks + t]: the best of the
+ * block's own pixels, of each super-block's extreme pixel, and of the pixels
+ * of the blocks holding the best of those.  It is a real pair, not always
+ * the winner; block_candidates drops the blocks that cannot beat it
+ * (beats_incumbent) and dilate_blocks starts every lane from it, so a
+ * better incumbent only shortens the lists.  Measured: a full branch and
+ * bound for p, or climbing to the neighbouring blocks, found better ones
+ * but cost more than the shorter lists saved. */
+__kernel void block_incumbents(const int n, const int nblocks, const int nsupers, const int nhypers,
+                               __global const float *nx, __global const float *ny,
+                               __global const float *nz, __global const float *w,
+                               __global const int *pixels, __global const float *sext,
+                               __global const float4 *sext_n, __global const int *sbest,
+                               __global const float4 *hcone, __global const float2 *hcone_cs,
+                               __global const float *hext, __global const int *hstart,
+                               __global const int *ext_q, __global int *winner)
+{
+    const int t = get_global_id(0);
+    if (t >= nblocks) return;
+    const int mid = t * SLOTS + pixels[t] / 2;
+    const float4 p = (float4)(nx[mid], ny[mid], nz[mid], 0.0f);
+    float b0 = -INF_F, b1 = -INF_F, b2 = -INF_F;
+    int q0 = mid, q1 = mid, q2 = mid;
+    INCUMBENT_EVAL(t)
+    /* the super-blocks of the hyper-blocks whose cone bound may beat the bests (every
+     * super-block would cost the number of blocks times that of super-blocks) */
+    const float2 point = (float2)(1.0f, 0.0f);   /* p as a cone of angle 0 */
+    for (int h = 0; h < nhypers; ++h) {
+        if (!group_may_beat(p, point, hcone[h], hcone_cs[h], hext[h], hext[nhypers + h], hext[2 * nhypers + h],
+                            b0, b1, b2))
+            continue;
+        for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
+            const float v0 = sext[s] * CONE_DOT(p, sext_n[s]);
+            const float v1 = sext[nsupers + s] * CONE_DOT(p, sext_n[nsupers + s]);
+            const float v2 = sext[2 * nsupers + s] * CONE_DOT(p, sext_n[2 * nsupers + s]);
+            if (v0 > b0) { b0 = v0; q0 = ext_q[sbest[s]]; }
+            if (v1 > b1) { b1 = v1; q1 = ext_q[nblocks + sbest[nsupers + s]]; }
+            if (v2 > b2) { b2 = v2; q2 = ext_q[2 * nblocks + sbest[2 * nsupers + s]]; }
+        }
+    }
+    const int k0 = q0 / SLOTS, k1 = q1 / SLOTS, k2 = q2 / SLOTS;
+    if (k0 != t) INCUMBENT_EVAL(k0)
+    if (k1 != t && k1 != k0) INCUMBENT_EVAL(k1)
+    if (k2 != t && k2 != k0 && k2 != k1) INCUMBENT_EVAL(k2)
+    winner[t] = q0;
+    winner[nblocks + t] = q1;
+    winner[2 * nblocks + t] = q2;
 }
 
 __kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers,

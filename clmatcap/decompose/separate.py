@@ -293,6 +293,7 @@ class Morphology:
             np.int32(geo.nblocks * geo.slots),
             np.int32(geo.nblocks),
             np.int32(geo.nsupers),
+            np.int32(geo.nhypers),
             buffers["pnx"],
             buffers["pny"],
             buffers["pnz"],
@@ -301,6 +302,10 @@ class Morphology:
             s["sext"],
             s["sext_n"],
             s["sbest"],
+            buffers["hcone"],
+            buffers["hcone_cs"],
+            s["hext"],
+            buffers["hstart"],
             s["ext_q"],
             winner,
         )
