@@ -215,16 +215,30 @@ def trusted_samples(lum: np.ndarray, disk: Disk, trusted: np.ndarray, *, stride:
 def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     """Pixels far from the median of their 3×3 neighbourhood (in the mask): dead pixels, specks.
 
-    The median lies between the window's minimum and maximum, so only pixels
-    that far from one of those (cheap, separable filters) can qualify; the
-    exact median is taken for those alone.
+    The median lies between the window's minimum and maximum, and, where the
+    whole window is in the mask and finite, between the smallest and largest
+    of its three row medians (each row median has two of its row's values
+    above it and the others' medians two more each, so at least six of the
+    nine are above the smallest; likewise below the largest).  Only pixels
+    that far from those bounds (cheap, separable filters) can qualify; the
+    exact median is taken for those alone.  On textured art the row medians
+    leave a tenth of the candidates the minimum and maximum do.
     """
     peak = float(np.max(np.abs(lum), where=mask, initial=0.0)) if mask.any() else 1.0
     scale = max(sigma, 1e-3 * peak)
     limit = OUTLIER_NOISE * scale
     low = window_reduce(np.where(mask, lum, np.inf), np.minimum, 3)
     high = window_reduce(np.where(mask, lum, -np.inf), np.maximum, 3)
-    rows, cols = np.nonzero(mask & ((lum - low > limit) | (high - lum > limit)))
+    candidate = mask & ((lum - low > limit) | (high - lum > limit))
+    whole = window_reduce(mask & np.isfinite(lum), np.minimum, 3, cval=False)
+    if whole.any():
+        p = np.pad(lum, 1, mode="edge")
+        left, mid, right = p[:, :-2], p[:, 1:-1], p[:, 2:]
+        row_median = np.maximum(np.minimum(left, mid), np.minimum(np.maximum(left, mid), right))
+        lo = np.minimum(np.minimum(row_median[:-2], row_median[1:-1]), row_median[2:])
+        hi = np.maximum(np.maximum(row_median[:-2], row_median[1:-1]), row_median[2:])
+        candidate &= ~whole | (lum - lo > limit) | (hi - lum > limit)
+    rows, cols = np.nonzero(candidate)
     out = np.zeros(mask.shape, bool)
     if rows.size == 0:
         return out
