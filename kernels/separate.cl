@@ -257,7 +257,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                                const int npix, __global const float *nx, __global const float *ny,
                                __global const float *nz, __global const float *w,
                                __global const float4 *box, __global const int *winner,
-                               __global const float4 *sbox,
+                               __global const float4 *sbox, __global const float4 *hbox,
                                __global int *count, __global int *candidates)
 {
     const int i = get_global_id(0);
@@ -289,9 +289,15 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     const int nseeds = n - base;
     int p0 = -1, p1 = -1, p2 = -1;   /* list positions of better blocks met in the descent */
     for (int h = 0; h < nhypers; ++h) {
-      if (!group_may_beat(ct, cst, hcone[h], hcone_cs[h], hext[h], hext[nhypers + h], hext[2 * nhypers + h],
-                          b0, b1, b2))
-          continue;
+      {
+          const float cc = cos_closest(CONE_DOT(ct, hcone[h]), cst.x, cst.y, hcone_cs[h].x, hcone_cs[h].y);
+          if (!((may_beat(hext[h], cc, b0) && beats_incumbent(hbox + 4 * h, hext[h], o0, ow0, ct, chord))
+                || (may_beat(hext[nhypers + h], cc, b1)
+                    && beats_incumbent(hbox + 4 * (nhypers + h), hext[nhypers + h], o1, ow1, ct, chord))
+                || (may_beat(hext[2 * nhypers + h], cc, b2)
+                    && beats_incumbent(hbox + 4 * (2 * nhypers + h), hext[2 * nhypers + h], o2, ow2, ct, chord))))
+              continue;
+      }
       for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
         {
             const float cc = cos_closest(CONE_DOT(ct, scone[s]), cst.x, cst.y, scone_cs[s].x, scone_cs[s].y);
@@ -684,20 +690,21 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
     }
 }
 
-/* One work item per super-block s: per channel c the box holding its blocks'
- * boxes (so every point w_q n_q of the super-block), in the frame of the
- * box of its best block, at sbox[4 * (c * S + s)] like block_boxes; widened
- * by slack * the largest value.  A channel whose largest value is infinite
- * gets an infinite box. */
-__kernel void super_boxes(const int nsupers, const int nblocks, const float slack,
-                          __global const int *sstart, __global const int *sbest,
-                          __global const float *sext, __global const float4 *box, __global float4 *sbox)
+/* One work item per group g (a super-block of blocks, or a hyper-block of
+ * super-blocks): per channel c the box holding its children's boxes
+ * child[4 * (c * nchildren + k)] (so every point w_q n_q of the group), in the
+ * frame of the box of the group's best block gbest[c * G + g], at
+ * gbox[4 * (c * G + g)] like block_boxes; widened by slack * the largest
+ * value.  A channel whose largest value is infinite gets an infinite box. */
+__kernel void group_boxes(const int ngroups, const int nchildren, const int nblocks, const float slack,
+                          __global const int *gstart, __global const int *gbest, __global const float *gext,
+                          __global const float4 *box, __global const float4 *child, __global float4 *gbox)
 {
-    const int s = get_global_id(0);
-    if (s >= nsupers) return;
+    const int g = get_global_id(0);
+    if (g >= ngroups) return;
     for (int c = 0; c < 3; ++c) {
-        __global float4 *out = sbox + 4 * (c * nsupers + s);
-        const float e = sext[c * nsupers + s];
+        __global float4 *out = gbox + 4 * (c * ngroups + g);
+        const float e = gext[c * ngroups + g];
         if (!(e < INF_F)) {
             out[0] = (float4)(0.0f);
             out[1] = (float4)(1.0f, 0.0f, 0.0f, INF_F);
@@ -705,11 +712,11 @@ __kernel void super_boxes(const int nsupers, const int nblocks, const float slac
             out[3] = (float4)(0.0f, 0.0f, 1.0f, INF_F);
             continue;
         }
-        __global const float4 *frame = box + 4 * (c * nblocks + sbest[c * nsupers + s]);
+        __global const float4 *frame = box + 4 * (c * nblocks + gbest[c * ngroups + g]);
         const float3 a1 = frame[1].xyz, a2 = frame[2].xyz, a3 = frame[3].xyz;
         float lo1 = INF_F, hi1 = -INF_F, lo2 = INF_F, hi2 = -INF_F, lo3 = INF_F, hi3 = -INF_F;
-        for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
-            __global const float4 *b = box + 4 * (c * nblocks + k);
+        for (int k = gstart[g]; k < gstart[g + 1]; ++k) {
+            __global const float4 *b = child + 4 * (c * nchildren + k);
             const float3 cc = b[0].xyz, u = b[1].xyz * b[1].w, v = b[2].xyz * b[2].w, z = b[3].xyz * b[3].w;
 #define SPAN(a, lo, hi) { \
             const float m_ = CONE_DOT(cc, a); \

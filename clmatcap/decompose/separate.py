@@ -262,24 +262,33 @@ class Morphology:
         )
         return out
 
-    def _super_boxes(self, geo: DiskGeometry, s: dict, box_buf: cl.Buffer) -> cl.Buffer:
-        """Per channel and super-block, a box holding its blocks' boxes (see super_boxes)."""
+    def _group_boxes(self, geo: DiskGeometry, s: dict, box_buf: cl.Buffer) -> tuple[cl.Buffer, cl.Buffer]:
+        """Per channel, boxes holding each super-block's block boxes and each hyper-block's
+        super-block boxes (see group_boxes)."""
         buffers = self._geometry(geo)
-        out = self._new(3 * 16 * geo.nsupers)
-        self.kernels["super_boxes"](
-            self.queue,
-            (round_up(geo.nsupers, 16),),
-            (16,),
-            np.int32(geo.nsupers),
-            np.int32(geo.nblocks),
-            np.float32(BOX_SLACK),
-            buffers["sstart"],
-            s["sbest"],
-            s["sext"],
-            box_buf,
-            out,
-        )
-        return out
+        out = []
+        for count, start, best, gext, child, nchildren in (
+            (geo.nsupers, buffers["sstart"], s["sbest"], s["sext"], box_buf, geo.nblocks),
+            (geo.nhypers, buffers["hstart"], s["hbest"], s["hext"], None, geo.nsupers),
+        ):
+            gbox = self._new(3 * 16 * count)
+            self.kernels["group_boxes"](
+                self.queue,
+                (round_up(count, 16),),
+                (16,),
+                np.int32(count),
+                np.int32(nchildren),
+                np.int32(geo.nblocks),
+                np.float32(BOX_SLACK),
+                start,
+                best,
+                gext,
+                box_buf,
+                out[0] if child is None else child,
+                gbox,
+            )
+            out.append(gbox)
+        return out[0], out[1]
 
     def _incumbents(self, geo: DiskGeometry, w_buf: cl.Buffer, s: dict) -> cl.Buffer:
         """Per channel and block, a source pixel that does well at the block's middle pixel
@@ -334,7 +343,7 @@ class Morphology:
         cap = min(nblocks, max(INITIAL_CAP, self._cap_hint.get(_hint_key(geo), 0)))
         room = max(CANDIDATE_SLAB_BYTES // 4, cap)
         candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
-        sbox_buf = self._super_boxes(geo, s, box_buf)
+        sbox_buf, hbox_buf = self._group_boxes(geo, s, box_buf)
         winner = self._incumbents(geo, w_buf, s)
         t0 = 0
         while t0 < nblocks:
@@ -374,6 +383,7 @@ class Morphology:
                 box_buf,
                 winner,
                 sbox_buf,
+                hbox_buf,
                 count_buf,
                 candidates,
             )
