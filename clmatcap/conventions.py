@@ -269,20 +269,28 @@ def bilinear(
     extra = (None,) * (image.ndim - 2)
     total = np.zeros(fx.shape + image.shape[2:])
     weight = np.zeros(fx.shape)
+    # Per axis once: the clamped index of each tap and whether it is inside; the image and the
+    # mask are read by flat index (a 1D take is several times cheaper than a 2D fancy index).
+    cols = [(np.clip(i0 + d, 0, w - 1), (i0 + d >= 0) & (i0 + d < w)) for d in (0, 1)]
+    rows = [(np.clip(j0 + d, 0, h - 1) * w, (j0 + d >= 0) & (j0 + d < h)) for d in (0, 1)]
+    flat_image = image.reshape((h * w,) + image.shape[2:])
+    flat_usable = None if usable is None else np.asarray(usable).reshape(-1)
     for di, dj, wt in (
         (0, 0, (1 - ax) * (1 - ay)),
         (1, 0, ax * (1 - ay)),
         (0, 1, (1 - ax) * ay),
         (1, 1, ax * ay),
     ):
-        i, j = i0 + di, j0 + dj
-        inside = (i >= 0) & (i < w) & (j >= 0) & (j < h)
-        ic, jc = np.clip(i, 0, w - 1), np.clip(j, 0, h - 1)
-        keep = np.ones(fx.shape, dtype=bool) if outside == "clamp" and usable is None else inside
-        if usable is not None:
-            keep = keep & usable[jc, ic]
-        tap = np.where(keep, wt, 0.0)
-        total += tap[(...,) + extra] * image[jc, ic]
+        (ic, inside_i), (jw, inside_j) = cols[di], rows[dj]
+        flat = jw + ic
+        if outside == "clamp" and usable is None:
+            tap = wt
+        else:
+            keep = inside_i & inside_j
+            if flat_usable is not None:
+                keep &= flat_usable[flat]
+            tap = np.where(keep, wt, 0.0)
+        total += tap[(...,) + extra] * flat_image[flat]
         weight += tap
     if usable is None:
         return total
