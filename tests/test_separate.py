@@ -258,9 +258,11 @@ def test_box_bound_prunes_smooth_shading(ctx):
     separate(ctx, _smooth_rgb(size), disk, sources="all")
     work = sep._morphology(ctx).last_work
     nblocks = disk_geometry(disk).nblocks
-    # a few blocks round each winner are evaluated, of the ~17 per block the cones keep
+    # a few blocks round each winner are evaluated, of the ~12 per block the lists keep
     assert 0 < work["evaluated"] < 0.5 * work["listed"]
     assert work["evaluated"] * nblocks <= 10
+    # the incumbents' tangent planes list fewer than the ~18 per block the cone bounds alone keep
+    assert work["listed"] * nblocks <= 14
 
 
 def test_big_disk_memory_grows_with_the_image(ctx, monkeypatch):
