@@ -174,7 +174,23 @@ inline int beats_incumbent(__global const float4 *box, float e, float3 o, float 
     if (r1 > b1) { b1 = r1; if (set_k) k1 = gbest_[count_ + g]; } \
     if (r2 > b2) { b2 = r2; if (set_k) k2 = gbest_[2 * count_ + g]; } }
 
-/* May some pixel of group g (cone gcone, gcs; maxima gext) beat the bounds? */
+/* May some pixel of group or block g (cones gcone_, gcs_; channel maxima
+ * gext_, boxes gbox_ of count_ each) beat, in some channel, both the bound
+ * b_c that every pixel of T reaches and T's incumbent o_c (beats_incumbent)? */
+#define MAY_WIN(gcone_, gcs_, gext_, gbox_, count_, g) \
+    may_win(cos_closest(CONE_DOT(ct, gcone_[g]), cst.x, cst.y, gcs_[g].x, gcs_[g].y), \
+            gext_[g], gext_[count_ + g], gext_[2 * count_ + g], gbox_ + 4 * (g), gbox_ + 4 * (count_ + g), \
+            gbox_ + 4 * (2 * count_ + g), b0, b1, b2, o0, o1, o2, ow0, ow1, ow2, ct, chord)
+
+inline int may_win(float cc, float e0, float e1, float e2, __global const float4 *box0,
+                   __global const float4 *box1, __global const float4 *box2, float b0, float b1, float b2,
+                   float3 o0, float3 o1, float3 o2, float ow0, float ow1, float ow2, float4 ct, float chord)
+{
+    return (may_beat(e0, cc, b0) && beats_incumbent(box0, e0, o0, ow0, ct, chord))
+        || (may_beat(e1, cc, b1) && beats_incumbent(box1, e1, o1, ow1, ct, chord))
+        || (may_beat(e2, cc, b2) && beats_incumbent(box2, e2, o2, ow2, ct, chord));
+}
+
 /* May some pixel of a group (cone gc, gcs; channel maxima e0..e2) beat the bounds? */
 inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
                           float e0, float e1, float e2, float b0, float b1, float b2)
@@ -194,7 +210,7 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
         if (v2 > b2) { b2 = v2; q2 = q; } } }
 
 /* One work item per block t: per channel, a source pixel that does well at
- * the block's middle pixel p, winner[c * nblocks + t]: the best of the
+ * the block's middle pixel p, incumbent[c * nblocks + t]: the best of the
  * block's own pixels, of each super-block's extreme pixel, and of the pixels
  * of the blocks holding the best of those.  It is a real pair, not always
  * the winner; block_candidates drops the blocks that cannot beat it
@@ -209,7 +225,7 @@ __kernel void block_incumbents(const int n, const int nblocks, const int nsupers
                                __global const float4 *sext_n, __global const int *sbest,
                                __global const float4 *hcone, __global const float2 *hcone_cs,
                                __global const float *hext, __global const int *hstart,
-                               __global const int *ext_q, __global int *winner)
+                               __global const int *ext_q, __global int *incumbent)
 {
     const int t = get_global_id(0);
     if (t >= nblocks) return;
@@ -238,9 +254,9 @@ __kernel void block_incumbents(const int n, const int nblocks, const int nsupers
     if (k0 != t) INCUMBENT_EVAL(k0)
     if (k1 != t && k1 != k0) INCUMBENT_EVAL(k1)
     if (k2 != t && k2 != k0 && k2 != k1) INCUMBENT_EVAL(k2)
-    winner[t] = q0;
-    winner[nblocks + t] = q1;
-    winner[2 * nblocks + t] = q2;
+    incumbent[t] = q0;
+    incumbent[nblocks + t] = q1;
+    incumbent[2 * nblocks + t] = q2;
 }
 
 __kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers,
@@ -256,7 +272,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                                __global const int *hbest, __global const int *hstart,
                                const int npix, __global const float *nx, __global const float *ny,
                                __global const float *nz, __global const float *w,
-                               __global const float4 *box, __global const int *winner,
+                               __global const float4 *box, __global const int *incumbent,
                                __global const float4 *sbox, __global const float4 *hbox,
                                __global int *count, __global int *candidates)
 {
@@ -268,7 +284,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
     int k0 = t, k1 = t, k2 = t;
     /* each channel's incumbent point w_q n_q (block_incumbents) */
-    const int i0 = winner[t], i1 = winner[nblocks + t], i2 = winner[2 * nblocks + t];
+    const int i0 = incumbent[t], i1 = incumbent[nblocks + t], i2 = incumbent[2 * nblocks + t];
     const float3 o0 = w[i0] * (float3)(nx[i0], ny[i0], nz[i0]);
     const float3 o1 = w[npix + i1] * (float3)(nx[i1], ny[i1], nz[i1]);
     const float3 o2 = w[2 * npix + i2] * (float3)(nx[i2], ny[i2], nz[i2]);
@@ -289,25 +305,11 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     const int nseeds = n - base;
     int p0 = -1, p1 = -1, p2 = -1;   /* list positions of better blocks met in the descent */
     for (int h = 0; h < nhypers; ++h) {
-      {
-          const float cc = cos_closest(CONE_DOT(ct, hcone[h]), cst.x, cst.y, hcone_cs[h].x, hcone_cs[h].y);
-          if (!((may_beat(hext[h], cc, b0) && beats_incumbent(hbox + 4 * h, hext[h], o0, ow0, ct, chord))
-                || (may_beat(hext[nhypers + h], cc, b1)
-                    && beats_incumbent(hbox + 4 * (nhypers + h), hext[nhypers + h], o1, ow1, ct, chord))
-                || (may_beat(hext[2 * nhypers + h], cc, b2)
-                    && beats_incumbent(hbox + 4 * (2 * nhypers + h), hext[2 * nhypers + h], o2, ow2, ct, chord))))
-              continue;
-      }
+      if (!MAY_WIN(hcone, hcone_cs, hext, hbox, nhypers, h))
+          continue;
       for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
-        {
-            const float cc = cos_closest(CONE_DOT(ct, scone[s]), cst.x, cst.y, scone_cs[s].x, scone_cs[s].y);
-            if (!((may_beat(sext[s], cc, b0) && beats_incumbent(sbox + 4 * s, sext[s], o0, ow0, ct, chord))
-                  || (may_beat(sext[nsupers + s], cc, b1)
-                      && beats_incumbent(sbox + 4 * (nsupers + s), sext[nsupers + s], o1, ow1, ct, chord))
-                  || (may_beat(sext[2 * nsupers + s], cc, b2)
-                      && beats_incumbent(sbox + 4 * (2 * nsupers + s), sext[2 * nsupers + s], o2, ow2, ct, chord))))
-                continue;
-        }
+        if (!MAY_WIN(scone, scone_cs, sext, sbox, nsupers, s))
+            continue;
         /* its best block lets every pixel of T reach this; that block is kept
          * below whatever the test says (an infinite bound beats nothing) */
         const float before0 = b0, before1 = b1, before2 = b2;
@@ -317,13 +319,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
         const int q2 = b2 > before2 ? sbest[2 * nsupers + s] : -1;
         for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
             if (k == seed[0] || k == seed[1] || k == seed[2] || k == seed[3]) continue;
-            const float cc = cos_closest(CONE_DOT(ct, cone[k]), cst.x, cst.y, cone_cs[k].x, cone_cs[k].y);
-            if (!(k == q0 || k == q1 || k == q2
-                  || (may_beat(ext[k], cc, b0) && beats_incumbent(box + 4 * k, ext[k], o0, ow0, ct, chord))
-                  || (may_beat(ext[nblocks + k], cc, b1)
-                      && beats_incumbent(box + 4 * (nblocks + k), ext[nblocks + k], o1, ow1, ct, chord))
-                  || (may_beat(ext[2 * nblocks + k], cc, b2)
-                      && beats_incumbent(box + 4 * (2 * nblocks + k), ext[2 * nblocks + k], o2, ow2, ct, chord))))
+            if (!(k == q0 || k == q1 || k == q2 || MAY_WIN(cone, cone_cs, ext, box, nblocks, k)))
                 continue;
             if (n < limit) candidates[n] = k;
             ++n;
@@ -512,7 +508,7 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
                             __global const float4 *cone, __global const float2 *cone_cs,
                             __global const float *ext, __global const float4 *box, const int cap,
                             __global const int *count, __global const int *candidates,
-                            __global const int *winner, __global float *out, __global int *work)
+                            __global const int *incumbent, __global float *out, __global int *work)
 {
     const int i = get_global_id(0);
     if (i >= nquery) return;
@@ -522,7 +518,7 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
     const float4 ct = cone[t];
     const float2 cst = cone_cs[t];
     /* every lane starts from the block's incumbents, which the listing pruned against */
-    SEED_STEP(winner[t]) SEED_STEP(winner[nblocks + t]) SEED_STEP(winner[2 * nblocks + t])
+    SEED_STEP(incumbent[t]) SEED_STEP(incumbent[nblocks + t]) SEED_STEP(incumbent[2 * nblocks + t])
     float m0, m1, m2;   /* smallest lane bests, per channel */
     {
         float16 l0 = (float16)(INF_F), l1 = (float16)(INF_F), l2 = (float16)(INF_F);

@@ -263,15 +263,12 @@ class Morphology:
         return out
 
     def _group_boxes(self, geo: DiskGeometry, s: dict, box_buf: cl.Buffer) -> tuple[cl.Buffer, cl.Buffer]:
-        """Per channel, boxes holding each super-block's block boxes and each hyper-block's
+        """Per channel, boxes holding each super-block's block boxes, then each hyper-block's
         super-block boxes (see group_boxes)."""
         buffers = self._geometry(geo)
-        out = []
-        for count, start, best, gext, child, nchildren in (
-            (geo.nsupers, buffers["sstart"], s["sbest"], s["sext"], box_buf, geo.nblocks),
-            (geo.nhypers, buffers["hstart"], s["hbest"], s["hext"], None, geo.nsupers),
-        ):
-            gbox = self._new(3 * 16 * count)
+
+        def boxes(count: int, start, best, gext, children: cl.Buffer, nchildren: int) -> cl.Buffer:
+            out = self._new(3 * 16 * count)
             self.kernels["group_boxes"](
                 self.queue,
                 (round_up(count, 16),),
@@ -284,17 +281,19 @@ class Morphology:
                 best,
                 gext,
                 box_buf,
-                out[0] if child is None else child,
-                gbox,
+                children,
+                out,
             )
-            out.append(gbox)
-        return out[0], out[1]
+            return out
+
+        sbox = boxes(geo.nsupers, buffers["sstart"], s["sbest"], s["sext"], box_buf, geo.nblocks)
+        return sbox, boxes(geo.nhypers, buffers["hstart"], s["hbest"], s["hext"], sbox, geo.nsupers)
 
     def _incumbents(self, geo: DiskGeometry, w_buf: cl.Buffer, s: dict) -> cl.Buffer:
         """Per channel and block, a source pixel that does well at the block's middle pixel
         (``block_incumbents``): (3, K) int32 on the device."""
         buffers = self._geometry(geo)
-        winner = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * 3 * geo.nblocks)
+        incumbent = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * 3 * geo.nblocks)
         self.kernels["block_incumbents"](
             self.queue,
             (round_up(geo.nblocks, TILE_LOCAL),),
@@ -316,9 +315,9 @@ class Morphology:
             s["hext"],
             buffers["hstart"],
             s["ext_q"],
-            winner,
+            incumbent,
         )
-        return winner
+        return incumbent
 
     def _dilate(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
         """D(w)(p) = max_q w_q (n_p·n_q) by branch and bound, w ≥ 0 (+inf allowed), padded layout.
@@ -344,7 +343,7 @@ class Morphology:
         room = max(CANDIDATE_SLAB_BYTES // 4, cap)
         candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
         sbox_buf, hbox_buf = self._group_boxes(geo, s, box_buf)
-        winner = self._incumbents(geo, w_buf, s)
+        incumbent = self._incumbents(geo, w_buf, s)
         t0 = 0
         while t0 < nblocks:
             nquery = min(nblocks - t0, room // cap)
@@ -381,7 +380,7 @@ class Morphology:
                 buffers["pnz"],
                 w_buf,
                 box_buf,
-                winner,
+                incumbent,
                 sbox_buf,
                 hbox_buf,
                 count_buf,
@@ -416,7 +415,7 @@ class Morphology:
                 np.int32(cap),
                 count_buf,
                 candidates,
-                winner,
+                incumbent,
                 out_buf,
                 work_buf,
             )
