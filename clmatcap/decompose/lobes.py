@@ -221,8 +221,8 @@ def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     above it and the others' medians two more each, so at least six of the
     nine are above the smallest; likewise below the largest).  Only pixels
     that far from those bounds (cheap, separable filters) can qualify; the
-    exact median is taken for those alone.  On textured art the row medians
-    leave a tenth of the candidates the minimum and maximum do.
+    exact median is taken for those alone.  On the bench's real art at 400²
+    the row medians leave 45-60% of the candidates the minimum and maximum do.
     """
     peak = float(np.max(np.abs(lum), where=mask, initial=0.0)) if mask.any() else 1.0
     scale = max(sigma, 1e-3 * peak)
