@@ -211,8 +211,9 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
 
 /* One work item per block t: per channel, a source pixel that does well at
  * the block's middle pixel p, incumbent[c * nblocks + t]: the best of the
- * block's own pixels, of each super-block's extreme pixel, and of the pixels
- * of the blocks holding the best of those.  It is a real pair, not always
+ * block's own pixels, of the extreme pixel of each super-block in the
+ * hyper-blocks that may beat those, and of the pixels of the blocks holding
+ * the best of them.  It is a real pair, not always
  * the winner; block_candidates drops the blocks that cannot beat it
  * (beats_incumbent) and dilate_blocks starts every lane from it, so a
  * better incumbent only shortens the lists.  Measured: a full branch and
