@@ -637,9 +637,13 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
         const __global float *wc = w + c * n;
         __global float4 *out = box + 4 * (c * nblocks + k);
         float e = 0.0f, mx = 0.0f, my = 0.0f, mz = 0.0f;
+        for (int q = first; q < last; ++q)
+            e = wc[q] > e ? wc[q] : e;
+        /* the box is fitted to the points divided by e (above 1): the squares and cross
+         * products below would overflow for the large values of an erosion's reciprocals */
+        const float scale = e > 1.0f ? 1.0f / e : 1.0f;
         for (int q = first; q < last; ++q) {
-            const float x = wc[q];
-            e = x > e ? x : e;
+            const float x = wc[q] * scale;
             mx += x * nx[q]; my += x * ny[q]; mz += x * nz[q];
         }
         if (!(e < INF_F)) {
@@ -652,7 +656,7 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
         mx *= inv; my *= inv; mz *= inv;
         float cxx = 0.0f, cxy = 0.0f, cxz = 0.0f, cyy = 0.0f, cyz = 0.0f, czz = 0.0f;
         for (int q = first; q < last; ++q) {
-            const float x = wc[q];
+            const float x = wc[q] * scale;
             const float dx = x * nx[q] - mx, dy = x * ny[q] - my, dz = x * nz[q] - mz;
             cxx += dx * dx; cxy += dx * dy; cxz += dx * dz;
             cyy += dy * dy; cyz += dy * dz; czz += dz * dz;
@@ -670,20 +674,20 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
         const float3 a2 = unit3(cross(a3, a1), (float3)(0.0f, 0.0f, 1.0f));
         float lo1 = INF_F, hi1 = -INF_F, lo2 = INF_F, hi2 = -INF_F, lo3 = INF_F, hi3 = -INF_F;
         for (int q = first; q < last; ++q) {
-            const float x = wc[q];
+            const float x = wc[q] * scale;
             const float3 d = (float3)(x * nx[q] - mx, x * ny[q] - my, x * nz[q] - mz);
             const float t1 = CONE_DOT(d, a1), t2 = CONE_DOT(d, a2), t3 = CONE_DOT(d, a3);
             lo1 = t1 < lo1 ? t1 : lo1; hi1 = t1 > hi1 ? t1 : hi1;
             lo2 = t2 < lo2 ? t2 : lo2; hi2 = t2 > hi2 ? t2 : hi2;
             lo3 = t3 < lo3 ? t3 : lo3; hi3 = t3 > hi3 ? t3 : hi3;
         }
-        const float pad = slack * e + 1e-30f;
+        const float pad = slack * e + 1e-30f, unscale = e > 1.0f ? e : 1.0f;
         const float3 centre = (float3)(mx, my, mz) + 0.5f * (lo1 + hi1) * a1 + 0.5f * (lo2 + hi2) * a2
             + 0.5f * (lo3 + hi3) * a3;
-        out[0] = (float4)(centre, 0.0f);
-        out[1] = (float4)(a1, 0.5f * (hi1 - lo1) + pad);
-        out[2] = (float4)(a2, 0.5f * (hi2 - lo2) + pad);
-        out[3] = (float4)(a3, 0.5f * (hi3 - lo3) + pad);
+        out[0] = (float4)(centre * unscale, 0.0f);
+        out[1] = (float4)(a1, 0.5f * (hi1 - lo1) * unscale + pad);
+        out[2] = (float4)(a2, 0.5f * (hi2 - lo2) * unscale + pad);
+        out[3] = (float4)(a3, 0.5f * (hi3 - lo3) * unscale + pad);
     }
 }
 

@@ -216,20 +216,16 @@ def test_chunked_candidate_lists_equal_reference(ctx, monkeypatch):
     assert max(sep._morphology(ctx)._cap_hint.values()) > 4
 
 
-def test_boxes_hold_their_blocks_points(ctx):
-    """Each block's box holds every point w_q n_q; on smooth shading it is thin along its last axis."""
-    size = 96
-    disk = Disk.inscribed(size, size)
-    geo = disk_geometry(disk)
-    rgb = _smooth_rgb(size)
-    rgb[40, 50] = np.inf  # a block with an infinite value gets an infinite box
-    w = geo.gather(rgb)
+def _assert_boxes_hold(ctx, geo, w):
+    """Each block's box (per channel) has orthonormal axes and holds every point w_q n_q of its
+    block; a block holding +inf gets an infinite box.  Returns, per channel, the finite blocks'
+    boxes, points (k, slots, 3), valid slots and largest values."""
     morph = sep._morphology(ctx)
     boxes = np.empty((3, geo.nblocks, 4, 4), np.float32)
     cl.enqueue_copy(morph.queue, boxes, morph._boxes(geo, morph._buffer(w)))
     normals = geo.padded_normals.reshape(3, geo.nblocks, geo.slots)
     valid = np.arange(geo.slots)[None, :] < geo.count[:, None]
-    thin = []
+    found = []
     for c in range(3):
         wc = w[c].reshape(geo.nblocks, geo.slots).astype(np.float64)
         infinite = ~np.isfinite(wc).all(axis=1)
@@ -241,14 +237,38 @@ def test_boxes_hold_their_blocks_points(ctx):
             np.einsum("kij,klj->kil", axes, axes), np.broadcast_to(np.eye(3), axes.shape), atol=1e-6
         )
         offset = np.einsum("ksj,kij->ksi", points - box[:, None, 0, :3], axes)
-        inside = np.abs(offset) <= box[:, None, 1:, 3] * (1 + 1e-6) + 1e-7
+        scale = wc[~infinite].max(axis=1)[:, None, None]
+        inside = np.abs(offset) <= box[:, None, 1:, 3] * (1 + 1e-6) + 1e-7 * np.maximum(scale, 1.0)
         assert inside[valid[~infinite]].all()
-        ok = valid[~infinite][..., None]
+        found.append((box, points, valid[~infinite], wc[~infinite].max(axis=1)))
+    return found
+
+
+def test_boxes_hold_their_blocks_points(ctx):
+    """Each block's box holds every point w_q n_q; on smooth shading it is thin along its last axis."""
+    size = 96
+    disk = Disk.inscribed(size, size)
+    geo = disk_geometry(disk)
+    rgb = _smooth_rgb(size)
+    rgb[40, 50] = np.inf  # a block with an infinite value gets an infinite box
+    thin = []
+    for box, points, ok, peak in _assert_boxes_hold(ctx, geo, geo.gather(rgb)):
+        ok = ok[..., None]
         aabb = 0.5 * (np.where(ok, points, -np.inf).max(axis=1) - np.where(ok, points, np.inf).min(axis=1))
-        lit = wc[~infinite].max(axis=1) > 0.05
+        lit = peak > 0.05
         thin.append(box[lit, 3, 3] / np.maximum(aabb[lit].min(axis=1), 1e-12))
     # the last axis is the normal of the sampled surface: far thinner than an axis-aligned box
     assert np.median(np.concatenate(thin)) < 0.5
+
+
+def test_boxes_hold_the_erosions_reciprocals(ctx):
+    """The erosion dilates 1 / v: for dark pixels (v down to 1e-12) the values span 12 decades,
+    and the boxes must still hold their points (their squares would overflow float32)."""
+    size = 46
+    disk = Disk.inscribed(size, size)
+    geo = disk_geometry(disk)
+    rgb = (np.random.default_rng(0).random((size, size, 3)) ** 3.0).astype(np.float32)
+    _assert_boxes_hold(ctx, geo, sep.Morphology._reciprocal(geo.gather(rgb), geo))
 
 
 def test_box_bound_prunes_smooth_shading(ctx):
