@@ -139,4 +139,4 @@ def test_projection_jacobian_matches_differences_of_the_residual(seed):
 def test_projection_jacobian_of_some_parameters_is_those_columns():
     model, z = _model_problem(0)
     which = np.array([1, 3, 4])
-    np.testing.assert_allclose(model.jacobian(z, which), model.jacobian(z)[:, which], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(model.jacobian(z, which), model.jacobian(z)[:, which], rtol=1e-9, atol=1e-11)

@@ -77,6 +77,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage, optimize
@@ -148,34 +149,22 @@ def _mu_slope(nu: float) -> float:
 @dataclass(frozen=True)
 class _Warp:
     """warp(n, µ(ν)) of the samples for one ν, the lobe's variance (1 + µ)²ν around it, and their
-    derivatives in ν (the warp scales the polar angle θ by 1 + µ, and µ follows ν)."""
+    derivatives in ν.  The warp scales the polar angle θ by 1 + µ and keeps the azimuth, so the
+    sine and cosine of the warped angle t = (1 + µ)θ say all of it."""
 
-    omega: np.ndarray  # (N, 3)
+    sin: np.ndarray  # (N,) sin t
+    cos: np.ndarray  # (N,) cos t
     var: float
-    domega: np.ndarray  # (N, 3), d omega / d ν
+    dt: np.ndarray  # (N,) dt/dν = θ µ'(ν)
     dvar: float
 
 
-def _warp(theta: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray, nu: float) -> _Warp:
-    """The :class:`_Warp` of samples at polar angles θ and azimuths φ (given by their cosine and
-    sine, which do not change during a fit)."""
+def _warp(theta: np.ndarray, nu: float) -> _Warp:
+    """The :class:`_Warp` of samples at polar angles θ."""
     mu, dmu = mu_of_nu(nu), _mu_slope(nu)
     t = (1.0 + mu) * theta
-    s, c = np.sin(t), np.cos(t)
-    omega = np.stack([s * cos_phi, s * sin_phi, c], axis=-1)
-    # d t / d ν = θ µ'(ν)
-    dt = theta * dmu
-    domega = np.stack([dt * c * cos_phi, dt * c * sin_phi, -dt * s], axis=-1)
-    return _Warp(omega, (1.0 + mu) ** 2 * nu, domega, 2.0 * (1.0 + mu) * dmu * nu + (1.0 + mu) ** 2)
-
-
-def _lobes(omega: np.ndarray, var: np.ndarray, lights: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Spherical Gaussians (F, N, K) around the warped samples ``omega`` (F, N, 3) of F filters of
-    variances ``var`` (F, 1, 1), one column per light, with the cosine x and the angle a between
-    each sample and light that they are exp(-a²/2v) of."""
-    x = np.clip(omega @ lights.T, -1.0, 1.0)
-    ang = np.arccos(x)
-    return np.exp(ang * ang * (-0.5 / var)), x, ang
+    dvar = 2.0 * (1.0 + mu) * dmu * nu + (1.0 + mu) ** 2
+    return _Warp(np.sin(t), np.cos(t), (1.0 + mu) ** 2 * nu, theta * dmu, dvar)
 
 
 def _eroded(mask: np.ndarray) -> np.ndarray:
@@ -356,18 +345,50 @@ def _nnls_normal(
     return np.maximum(x, 0.0), ridge
 
 
+class _Point(NamedTuple):
+    """Everything :class:`_Model` evaluated at one z: the residual, and for the Jacobian at the
+    same z its factors (the class docstring: sin t and cos t (F, 1, N), the variances (F, 1, 1),
+    sin θ_l and cos θ_l (K, 1), cos and sin of φ - φ_l (K, N)) and the lobes' cosines and
+    angles (F, K, N)."""
+
+    p: np.ndarray
+    warps: list
+    sin_t: np.ndarray
+    cos_t: np.ndarray
+    var: np.ndarray
+    sin_l: np.ndarray
+    cos_l: np.ndarray
+    cos_d: np.ndarray
+    sin_d: np.ndarray
+    x: np.ndarray
+    ang: np.ndarray
+    design: np.ndarray  # transposed (columns, N): the ambient (with a low filter), then the lobes
+    coef: np.ndarray
+    r: np.ndarray
+    ridge: float
+    gram: np.ndarray
+
+
 class _Model:
     """The §3 model on the samples, for the variable-projection search of :func:`fit_lobes`.
 
     Parameters z are (logit-scaled ν per filter, θ and φ per light); the
     amplitudes are solved for (NNLS), so ``residual(z)`` is the weighted
-    misfit of the best amplitudes.  The design at the last z is kept, since
-    MINPACK asks for the residual and then the Jacobian at the same point.
+    misfit of the best amplitudes.  Everything evaluated at the last z is
+    kept, since MINPACK asks for the residual and then the Jacobian at the
+    same point.
+
+    The cosine between a warped sample (t, φ) and a light (θ_l, φ_l) is
+    sin t sin θ_l cos(φ - φ_l) + cos t cos θ_l: the warp's factors are per
+    filter and sample, the light's per light and sample, so the lobes and all
+    their slopes are products of those.  Arrays are laid out (filter, light,
+    sample), the samples innermost: numpy's loops then run over N, not over
+    the few lights (4× faster than samples first).
     """
 
     def __init__(self, theta, phi, data, filters, weight_scale):
-        self.theta, self.phi, self.data = theta, phi, data
-        self._trig = (np.cos(phi), np.sin(phi))
+        self.theta, self.data = theta, data
+        self._azimuth = np.stack([np.cos(phi), np.sin(phi)])  # (2, N)
         self._warps: dict[float, _Warp] = {}
         self.filters = filters
         self.nfilt = len(filters)
@@ -399,83 +420,82 @@ class _Model:
         if hit is None:
             if len(self._warps) >= 8:
                 self._warps.pop(next(iter(self._warps)))
-            hit = self._warps[nu] = _warp(self.theta, *self._trig, nu)
+            hit = self._warps[nu] = _warp(self.theta, nu)
         return hit
 
-    def warps(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The filters' warps at parameters p, stacked: ω and dω/dν (F, N, 3), v and dv/dν (F, 1, 1)."""
-        ws = [self.warped(float(p[i])) for i in range(self.nfilt)]
-        return (
-            np.stack([w.omega for w in ws]),
-            np.array([w.var for w in ws])[:, None, None],
-            np.stack([w.domega for w in ws]),
-            np.array([w.dvar for w in ws])[:, None, None],
-        )
-
-    def lobes(self, p: np.ndarray) -> tuple[np.ndarray, ...]:
-        """:func:`_lobes` of every filter (F, N, K each) for parameters p = (ν per filter, angles)."""
-        omega, var, _, _ = self.warps(p)
-        return _lobes(omega, var, _dirs(p[self.nfilt :]))
-
-    def blocks(self, p: np.ndarray) -> list[np.ndarray]:
-        """Lobe columns (N, K) per filter for parameters p = (ν per filter, angles)."""
-        return list(self.lobes(p)[0])
-
-    def design(self, blocks: list[np.ndarray]) -> np.ndarray:
-        """The design matrix: the ambient column (with a low filter), then the lobes of each filter."""
-        cols = ([np.ones((self.data.size, 1))] if self.ambient else []) + list(blocks)
-        return np.hstack(cols)
-
-    def solve(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Amplitudes ≥ 0, residual a x - data, and the NNLS ridge, warm-started from the last solve."""
-        free = self._free if self._free is not None and self._free.size == a.shape[1] else None
-        coef, ridge = _nnls_normal(a.T @ a, a.T @ self.data, free)
+    def solve(self, design: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """Amplitudes ≥ 0 for a transposed design (columns, N), the residual, the NNLS ridge and
+        the Gram matrix, warm-started from the last solve."""
+        free = self._free if self._free is not None and self._free.size == design.shape[0] else None
+        gram = design @ design.T
+        coef, ridge = _nnls_normal(gram, design @ self.data, free)
         self._free = coef > 0.0
-        return coef, a @ coef - self.data, ridge
+        return coef, coef @ design - self.data, ridge, gram
 
-    def _at(self, z: np.ndarray):
+    def _at(self, z: np.ndarray) -> _Point:
         key = z.tobytes()
         if key != self._key:
             p = self.params(z)
-            # the warps and lights are kept for the Jacobian at the same point
-            frame, lights = self.warps(p), _dirs(p[self.nfilt :])
-            lobes = _lobes(frame[0], frame[1], lights)
-            a = self.design(list(lobes[0]))
-            coef, r, ridge = self.solve(a)
-            self._key, self._state = key, (p, lobes, a, coef, r, ridge, frame, lights)
+            nf, off = self.nfilt, int(self.ambient)
+            ws = [self.warped(float(nu)) for nu in p[:nf]]
+            sin_t = np.stack([w.sin for w in ws])[:, None, :]
+            cos_t = np.stack([w.cos for w in ws])[:, None, :]
+            var = np.array([w.var for w in ws])[:, None, None]
+            th, ph = p[nf::2], p[nf + 1 :: 2]
+            sin_l, cos_l = np.sin(th)[:, None], np.cos(th)[:, None]
+            cos_d = np.stack([np.cos(ph), np.sin(ph)], axis=1) @ self._azimuth
+            sin_d = np.stack([-np.sin(ph), np.cos(ph)], axis=1) @ self._azimuth
+            x = sin_t * (cos_d * sin_l) + cos_t * cos_l
+            np.clip(x, -1.0, 1.0, out=x)
+            ang = np.arccos(x)
+            k, n = th.size, self.data.size
+            design = np.empty((off + nf * k, n))
+            design[:off] = 1.0
+            lobes = design[off:].reshape(nf, k, n)
+            np.multiply(ang * ang, -0.5 / var, out=lobes)
+            np.exp(lobes, out=lobes)
+            coef, r, ridge, gram = self.solve(design)
+            self._key = key
+            self._state = _Point(
+                p, ws, sin_t, cos_t, var, sin_l, cos_l, cos_d, sin_d, x, ang, design, coef, r, ridge, gram
+            )
             self.evaluations += 1
         return self._state
 
     def residual(self, z: np.ndarray) -> np.ndarray:
         """Weighted residual of the best amplitudes at z."""
-        return self._at(z)[4] / self.weight_scale
+        return self._at(z).r / self.weight_scale
 
     def cost(self, z: np.ndarray) -> float:
         """The sum of squared weighted residuals at z."""
         return float(np.sum(self.residual(z) ** 2))
 
-    def _slopes(self, z: np.ndarray, p: np.ndarray, lobes, frame, lights) -> tuple[np.ndarray, ...]:
-        """dG/dz of each filter's block for its ν coordinate, then dG/dθ and dG/dφ of every light's
-        column (F, N, K each), all analytic from the lobes, warps (:meth:`warps`) and light
-        directions already evaluated at p."""
-        nf = self.nfilt
-        g, x, ang = lobes
-        th, ph = p[nf::2], p[nf + 1 :: 2]
-        # d l / d θ and d l / d φ of each light, (K, 3)
-        dl_dth = np.stack([np.cos(th) * np.cos(ph), np.cos(th) * np.sin(ph), -np.sin(th)], axis=-1)
-        dl_dph = np.stack([-np.sin(th) * np.sin(ph), np.sin(th) * np.cos(ph), np.zeros_like(th)], axis=-1)
-        omega, var, domega, dvar = frame
+    def amplitudes(self, z: np.ndarray) -> np.ndarray:
+        """The amplitudes at z: the ambient (with a low filter), then each filter's per light."""
+        return self._at(z).coef
+
+    def _slopes(self, z: np.ndarray, s: _Point) -> tuple[np.ndarray, ...]:
+        """dG/dz of every lobe for its filter's ν coordinate, and dG/dθ and dG/dφ for its light's
+        angles (F, K, N each), all analytic from the point ``s`` that the residual evaluated."""
+        nf, off = self.nfilt, int(self.ambient)
+        g = s.design[off:].reshape(s.x.shape)
         # d ν / d z of the logistic scale (params)
         frac = 1.0 / (1.0 + np.exp(-np.clip(z[:nf], -30, 30)))
-        dnu_dz = (p[:nf] * self.log_span * frac * (1.0 - frac))[:, None, None]
-        # G = exp(-a²/2v), a = acos(ω·l): dG/d(ω·l) = G a / (v sin a), with a / sin a → 1 at a = 0
+        dnu_dz = (s.p[:nf] * self.log_span * frac * (1.0 - frac))[:, None, None]
+        dt = np.stack([w.dt for w in s.warps])[:, None, :]
+        dvar = np.array([w.dvar for w in s.warps])[:, None, None]
+        # G = exp(-a²/2v), a = acos(x): dG/dx = G a / (v sin a), with a / sin a → 1 at a = 0
         # (within 2e-9 below a = 1e-4); sin a from x = cos a (np.sin costs 5 times as much)
-        sin = np.sqrt(np.maximum(1.0 - x * x, 0.0))
-        ratio = np.divide(ang, sin, out=np.ones_like(ang), where=ang > 1e-4)
-        scale = g * ratio / var
-        # ν moves both the warp (ω) and the variance: dG/dv = G a² / 2v²
-        d_nu = (scale * (domega @ lights.T) + g * (ang * ang) * (dvar / (2.0 * var * var))) * dnu_dz
-        return d_nu, scale * (omega @ dl_dth.T), scale * (omega @ dl_dph.T)
+        sin_a = np.sqrt(np.maximum(1.0 - s.x * s.x, 0.0))
+        ratio = np.divide(s.ang, sin_a, out=np.ones_like(sin_a), where=s.ang > 1e-4)
+        scale = g * ratio / s.var
+        # dx/dν through the warp (dt), dx/dθ_l and dx/dφ_l through the light
+        dx_nu = dt * (s.cos_t * (s.cos_d * s.sin_l) - s.sin_t * s.cos_l)
+        dx_th = s.sin_t * (s.cos_d * s.cos_l) - s.cos_t * s.sin_l
+        dx_ph = s.sin_t * (s.sin_d * s.sin_l)
+        # ν also moves the variance: dG/dv = G a² / 2v²
+        d_nu = (scale * dx_nu + g * (s.ang * s.ang) * (dvar / (2.0 * s.var * s.var))) * dnu_dz
+        return d_nu, scale * dx_th, scale * dx_ph
 
     def jacobian(self, z: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """The variable-projection Jacobian of the residual (columns ``which``, default all).
@@ -486,35 +506,37 @@ class _Model:
         columns, an angle its light's column in each block; all slopes are analytic
         (:meth:`_slopes`), from the lobes the residual evaluated.
         """
-        p, lobes, a, coef, r, ridge, frame, lights = self._at(z)
+        s = self._at(z)
         nf, off = self.nfilt, int(self.ambient)
-        n, m = a.shape
+        m, n = s.design.shape
         k = (m - off) // nf
-        d_nu, d_th, d_ph = self._slopes(z, p, lobes, frame, lights)
-        # dA c: a ν's column is its block times its amplitudes, an angle's the sum over filters
-        # of its light's columns times theirs (θ and φ interleaved, as in z)
-        c = coef[off:].reshape(nf, k)
-        ang_cols = np.stack([np.einsum("fnk,fk->nk", d_th, c), np.einsum("fnk,fk->nk", d_ph, c)], axis=2)
-        dac = np.concatenate([np.einsum("fnk,fk->nf", d_nu, c), ang_cols.reshape(n, 2 * k)], axis=1)
+        d_nu, d_th, d_ph = self._slopes(z, s)
+        # dA c, transposed: a ν's row is its block times its amplitudes, an angle's the sum over
+        # filters of its light's rows times theirs (θ and φ interleaved, as in z)
+        c = s.coef[off:].reshape(nf, k, 1)
+        dac = np.empty((z.size, n))
+        dac[:nf] = (d_nu * c).sum(axis=1)
+        dac[nf::2] = (d_th * c).sum(axis=0)
+        dac[nf + 1 :: 2] = (d_ph * c).sum(axis=0)
         # dAᵀ r, every design column (rows) against every parameter; only the free rows are used
         dat = np.zeros((m, z.size))
         rows = off + np.arange(nf * k).reshape(nf, k)
-        dat[rows, np.arange(nf)[:, None]] = r @ d_nu
-        dat[rows, nf + 2 * np.arange(k)] = r @ d_th
-        dat[rows, nf + 1 + 2 * np.arange(k)] = r @ d_ph
-        free = np.flatnonzero(coef > 0.0)
+        dat[rows, np.arange(nf)[:, None]] = d_nu @ s.r
+        dat[rows, nf + 2 * np.arange(k)] = d_th @ s.r
+        dat[rows, nf + 1 + 2 * np.arange(k)] = d_ph @ s.r
+        free = np.flatnonzero(s.coef > 0.0)
         dar = dat[free]
         if which is not None:
-            dac, dar = dac[:, which], dar[:, which]
+            dac, dar = dac[which], dar[:, which]
         if free.size:
-            af = a[:, free]
-            gram = af.T @ af
-            gram.flat[:: free.size + 1] += ridge
-            dc = -np.linalg.solve(gram, dar + af.T @ dac)
-            dr = dac + af @ dc
+            af = s.design[free]
+            gram = s.gram[free[:, None], free]
+            gram.flat[:: free.size + 1] += s.ridge
+            dc = -np.linalg.solve(gram, dar + af @ dac.T)
+            dr = dac + dc.T @ af
         else:
             dr = dac
-        return dr / self.weight_scale
+        return dr.T / self.weight_scale
 
 
 def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None, *, tol: float = REFINE_TOL):
@@ -698,7 +720,7 @@ def _lobe_fit(model: _Model, best, stride: int, fraction: float) -> LobeFit:
     x = model.params(best.x)
     k = (x.size - nfilt) // 2
     log.debug("lobe fit: cost %.3g after %d evaluations (%s)", best.cost, best.nfev, best.message)
-    coef = model.solve(model.design(model.blocks(x)))[0]
+    coef = model.amplitudes(best.x)
     nus = {f: float(x[i]) for i, f in enumerate(filters)}
     amps: dict = {}
     pos = 0
