@@ -601,17 +601,22 @@ def analyse(
     t = time.perf_counter()
     lum = luminance(rgb)  # once: the rim tests, the trust map, the fit and the verdicts read it
     untrusted = untrusted_pixels(rgb, disk, settings, lum=lum)
-    images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
-    timings["separate"] = time.perf_counter() - t
+    # The trust map and the maps' unseen pixels do not depend on the separation: a side thread
+    # makes them while the host mostly waits on the device's opening (numpy releases the GIL).
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="clmatcap-trust") as side:
+        trusted = side.submit(trust_map, rgb, disk, untrusted, lum=lum)
+        unseen = side.submit(untrusted_pixels, rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False, lum=lum)
+        images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
+        timings["separate"] = time.perf_counter() - t
+        t = time.perf_counter()
+        trust = replace(trusted.result(), specks=specks)
+        unseen = unseen.result()
 
-    t = time.perf_counter()
-    trust = replace(trust_map(rgb, disk, untrusted, lum=lum), specks=specks)
     estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust, lum=lum)
     if sigma > 0.0:  # the blur's own variance, at the disk centre, is not the material's
         estimates = {name: _unblurred(est, (sigma / disk.r) ** 2) for name, est in estimates.items()}
         verdicts["high"].add("ok", "denoised", f"lossy input: smoothed by a {sigma:g} px Gaussian first")
     timings["estimate"] = time.perf_counter() - t
-    unseen = untrusted_pixels(rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False, lum=lum)
     return Analysis(matcap, rgb, images, origin, estimates, verdicts, fits, unseen)
 
 
