@@ -28,6 +28,7 @@ import hashlib
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -581,6 +582,15 @@ def estimator_of(est: ComponentEstimate) -> str:
     return "signatures" if est.signal in SIGNALS else "fit"
 
 
+def _beside(pool: ThreadPoolExecutor | None, fn, *args, **kwargs):
+    """A function giving ``fn(*args, **kwargs)``: computed on ``pool`` while the caller works
+    on, or at once when there is no pool."""
+    if pool is None:
+        value = fn(*args, **kwargs)
+        return lambda: value
+    return pool.submit(fn, *args, **kwargs).result
+
+
 def analyse(
     ctx: cl.Context,
     matcap: MatCap | str | Path,
@@ -603,14 +613,19 @@ def analyse(
     untrusted = untrusted_pixels(rgb, disk, settings, lum=lum)
     # The trust map and the maps' unseen pixels do not depend on the separation: a side thread
     # makes them while the host mostly waits on the device's opening (numpy releases the GIL).
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="clmatcap-trust") as side:
-        trusted = side.submit(trust_map, rgb, disk, untrusted, lum=lum)
-        unseen = side.submit(untrusted_pixels, rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False, lum=lum)
+    # Big images make them first instead, which bounds the memory as the maps' stages do.
+    beside = 2 * disk.width * disk.height <= SERIAL_MAP_TEXELS
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clmatcap-trust") if beside else nullcontext()
+    with pool as side:
+        trusted = _beside(side, trust_map, rgb, disk, untrusted, lum=lum)
+        unseen = _beside(
+            side, untrusted_pixels, rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False, lum=lum
+        )
         images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
         timings["separate"] = time.perf_counter() - t
         t = time.perf_counter()
-        trust = replace(trusted.result(), specks=specks)
-        unseen = unseen.result()
+        trust = replace(trusted(), specks=specks)
+        unseen = unseen()
 
     estimates, verdicts, fits = estimate_filters(ctx, rgb, images, origin, disk, settings, trust, lum=lum)
     if sigma > 0.0:  # the blur's own variance, at the disk centre, is not the material's
