@@ -195,11 +195,17 @@ def uv_normal(u, v) -> tuple[np.ndarray, np.ndarray]:
 
     Outside the disk the normal is (0, 0, 0).
     """
+    planes, inside = uv_normal_planes(u, v)
+    return np.stack(planes, axis=-1) * inside[..., None], inside
+
+
+def uv_normal_planes(u, v) -> tuple[np.ndarray, np.ndarray]:
+    """The x, y and z planes (3, ...) of :func:`uv_normal`, as they are inside the disk, and
+    whether each point is: for point sets, where stacking the last axis would cost a copy."""
     u, v = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
     rho2 = u * u + v * v
-    inside = rho2 < 1.0
     z = np.sqrt(np.clip(1.0 - rho2, 0.0, None))
-    return np.stack([u, v, z], axis=-1) * inside[..., None], inside
+    return np.stack([u, v, z]), rho2 < 1.0
 
 
 def rotation_matrix(axis, degrees: float) -> np.ndarray:

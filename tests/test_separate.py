@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from clmatcap.conventions import Disk, disk_normals
 from clmatcap.decompose import separate as sep
+from clmatcap.decompose.blocks import BLOCK_SIDES, SUPER, hyper_side
 from clmatcap.decompose.separate import disk_geometry, separate
 from clmatcap.opencl.device import get_program
 
@@ -163,6 +164,44 @@ def test_geometry_layout_is_a_permutation_of_the_disk():
     gap = np.arccos(np.clip(np.einsum("ki,ki->k", geo.scone[:, :3], geo.hcone[hyper_of, :3]), -1, 1))
     assert (gap + geo.scone[:, 3] <= geo.hcone[hyper_of, 3] + 1e-5).all()
     assert geo.hstart[-1] == geo.nsupers and geo.sstart[-1] == geo.nblocks
+
+
+def _lexsorted_layout(disk: Disk, block: int) -> tuple[np.ndarray, ...]:
+    """The block-major pixel order by a sort of the pixels on all five keys (what the layout's
+    counting sort must reproduce): rows, columns, and each block's super- and hyper-block."""
+    _, mask = disk_normals(disk)
+    rows, cols = np.nonzero(mask)
+    bx, by = (cols - cols.min()) // block, (rows - rows.min()) // block
+    block_id = by * (bx.max() + 1) + bx
+    sx, sy = bx // SUPER, by // SUPER
+    super_id = sy * (sx.max() + 1) + sx
+    hyper = hyper_side(int(sx.max()) + 1, int(sy.max()) + 1)
+    hyper_id = (sy // hyper) * ((sx // hyper).max() + 1) + sx // hyper
+    order = np.lexsort((cols, rows, block_id, super_id, hyper_id))
+    first = np.flatnonzero(np.r_[True, block_id[order][1:] != block_id[order][:-1]])
+    return rows[order], cols[order], np.diff(np.append(first, rows.size)), super_id[order][first]
+
+
+@pytest.mark.parametrize("block", BLOCK_SIDES)
+@pytest.mark.parametrize(
+    "disk",
+    [
+        Disk.inscribed(64, 64),
+        Disk(cx=50.0, cy=40.0, r=33.3, width=101, height=83),
+        Disk(cx=7.5, cy=9.0, r=6.2, width=15, height=19),
+        Disk(cx=300.7, cy=281.2, r=270.4, width=611, height=577),
+    ],
+)
+def test_layout_is_the_five_key_sort_of_the_pixels(disk, block):
+    geo = disk_geometry(disk, block)
+    rows, cols, count, super_of_block = _lexsorted_layout(disk, block)
+    np.testing.assert_array_equal(geo.rows, rows)
+    np.testing.assert_array_equal(geo.cols, cols)
+    np.testing.assert_array_equal(geo.count, count)
+    runs = np.flatnonzero(np.r_[True, super_of_block[1:] != super_of_block[:-1], True])
+    np.testing.assert_array_equal(np.diff(geo.sstart), np.diff(runs))
+    normals, _ = disk_normals(disk)
+    np.testing.assert_array_equal(geo.normals, normals[rows, cols].T.astype(np.float32))
 
 
 def _smooth_rgb(size: int) -> np.ndarray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clmatcap.conventions import Disk, disk_normals
+from clmatcap.conventions import Disk, disk_mask, pixel_uv, uv_normal_planes
 
 log = logging.getLogger(__name__)
 
@@ -181,34 +181,64 @@ def is_cached(geo: DiskGeometry) -> bool:
     return geo.shape[0] * geo.shape[1] <= CACHE_MAX_PIXELS
 
 
+def _block_major(mask: np.ndarray, block: int) -> tuple[np.ndarray, ...]:
+    """The disk's pixels in block-major order: hyper-blocks, their super-blocks and their blocks
+    in row-major order at each level, each block's pixels row-major.
+
+    Returns the pixels' flat image indices in that order, and per block its pixel count and its
+    super- and hyper-block ids.  The blocks are ordered among themselves (a few hundred thousand at
+    4096²) and the pixels follow as tiles of an index image, cut into blocks by a reshape:
+    linear, where a sort of the pixels on five keys took seconds.
+    """
+    ys, xs = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if ys.size == 0:
+        raise ValueError("the disk holds no pixel")
+    height, width = mask.shape
+    r0, c0 = int(ys[0]), int(xs[0])
+    rows_of_blocks, columns = -(-(int(ys[-1]) + 1 - r0) // block), -(-(int(xs[-1]) + 1 - c0) // block)
+    # the flat image index of each disk pixel on the block grid over the disk, -1 elsewhere
+    dtype = np.int32 if height * width < 2**31 else np.int64
+    index = np.full((rows_of_blocks * block, columns * block), -1, dtype)
+    inside = mask[r0 : r0 + index.shape[0], c0 : c0 + index.shape[1]]
+    h, w = inside.shape
+    flat = np.arange(r0, r0 + h, dtype=dtype)[:, None] * width + np.arange(c0, c0 + w, dtype=dtype)
+    index[:h, :w] = np.where(inside, flat, -1)
+    tiles = index.reshape(rows_of_blocks, block, columns, block).transpose(0, 2, 1, 3)
+    tiles = tiles.reshape(rows_of_blocks * columns, block * block)
+    ids = np.flatnonzero((tiles >= 0).any(axis=1))  # the grid blocks that hold disk pixels
+    gy, gx = ids // columns, ids % columns
+    sx, sy = gx // SUPER, gy // SUPER
+    super_id = sy * (int(sx.max()) + 1) + sx
+    hyper = hyper_side(int(sx.max()) + 1, int(sy.max()) + 1)
+    hx, hy = sx // hyper, sy // hyper
+    hyper_id = hy * (int(hx.max()) + 1) + hx
+    order = np.lexsort((ids, super_id, hyper_id))
+    chosen = tiles[ids[order]]
+    valid = chosen >= 0
+    flat = chosen[valid]  # row by row: block after block, each block's pixels row-major
+    return flat, valid.sum(axis=1), super_id[order], hyper_id[order]
+
+
 def _layout(disk: Disk, block: int) -> DiskGeometry:
     if block not in BLOCK_SIDES:
         raise ValueError(f"block side must be one of {BLOCK_SIDES}, got {block}")
-    normals, mask = disk_normals(disk)  # cached: the other stages ask for them too
-    rows, cols = np.nonzero(mask)
-    if rows.size == 0:
+    mask = disk_mask(disk)
+    if not mask.any():
         raise ValueError(f"disk {disk} holds no pixel")
-    bx = (cols - cols.min()) // block
-    by = (rows - rows.min()) // block
-    block_id = by * (bx.max() + 1) + bx
-    sx, sy = bx // SUPER, by // SUPER
-    super_id = sy * (sx.max() + 1) + sx
-    hyper = hyper_side(int(sx.max()) + 1, int(sy.max()) + 1)
-    hx, hy = sx // hyper, sy // hyper
-    hyper_id = hy * (hx.max() + 1) + hx
-    order = np.lexsort((cols, rows, block_id, super_id, hyper_id))
-    rows, cols, block_id, super_id, hyper_id = (a[order] for a in (rows, cols, block_id, super_id, hyper_id))
-    first, count = _runs(block_id)
+    flat, count, super_id, hyper_id = _block_major(mask, block)
+    rows, cols = (a.astype(np.int32, copy=False) for a in np.divmod(flat, disk.width))
+    first = np.cumsum(count) - count
     start = np.append(first, rows.size).astype(np.int32)
-    slot = (np.arange(rows.size) - np.repeat(first, count)).astype(np.int32)
-    n = normals[rows, cols].T.astype(np.float64)  # (3, m)
+    slot = (np.arange(rows.size, dtype=np.int32) - np.repeat(first, count)).astype(np.int32, copy=False)
+    # (3, m) float64, the values of disk_normals at these pixels, without making its 400 MiB at 4096²
+    n = uv_normal_planes(*pixel_uv(cols, rows, disk))[0]
     centre, angle = _cones(n, first, count)
     cone, cone_cs = _cone_arrays(centre, angle)
     # Super-blocks group consecutive blocks, hyper-blocks consecutive super-blocks.
-    sfirst, scount = _runs(super_id[first])
+    sfirst, scount = _runs(super_id)
     s_centre, s_angle = _group_cones(centre, angle, count, sfirst, scount)
     scone, scone_cs = _cone_arrays(s_centre, s_angle)
-    hfirst, hcount = _runs(hyper_id[first][sfirst])
+    hfirst, hcount = _runs(hyper_id[sfirst])
     h_centre, h_angle = _group_cones(s_centre, s_angle, np.add.reduceat(count, sfirst), hfirst, hcount)
     hcone, hcone_cs = _cone_arrays(h_centre, h_angle)
     log.debug(
@@ -222,8 +252,8 @@ def _layout(disk: Disk, block: int) -> DiskGeometry:
     return DiskGeometry(
         block=block,
         shape=(disk.height, disk.width),
-        rows=rows.astype(np.int32),
-        cols=cols.astype(np.int32),
+        rows=rows,
+        cols=cols,
         normals=np.ascontiguousarray(n, dtype=np.float32),
         start=start,
         count=count.astype(np.int32),

@@ -24,6 +24,7 @@ sequence; each stage's own work lives in its module.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import time
@@ -584,10 +585,9 @@ def estimator_of(est: ComponentEstimate) -> str:
 
 def _beside(pool: ThreadPoolExecutor | None, fn, *args, **kwargs):
     """A function giving ``fn(*args, **kwargs)``: computed on ``pool`` while the caller works
-    on, or at once when there is no pool."""
+    on, or when called if there is no pool."""
     if pool is None:
-        value = fn(*args, **kwargs)
-        return lambda: value
+        return functools.partial(fn, *args, **kwargs)
     return pool.submit(fn, *args, **kwargs).result
 
 
@@ -613,7 +613,7 @@ def analyse(
     untrusted = untrusted_pixels(rgb, disk, settings, lum=lum)
     # The trust map and the maps' unseen pixels do not depend on the separation: a side thread
     # makes them while the host mostly waits on the device's opening (numpy releases the GIL).
-    # Big images make them first instead, which bounds the memory as the maps' stages do.
+    # Big images make them after it instead, which bounds the memory as the maps' stages do.
     beside = 2 * disk.width * disk.height <= SERIAL_MAP_TEXELS
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clmatcap-trust") if beside else nullcontext()
     with pool as side:
