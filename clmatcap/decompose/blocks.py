@@ -161,7 +161,7 @@ def hyper_side(columns: int, rows: int) -> int:
 
 #: Layouts of images of more pixels than this are built for each file and not
 #: kept: a 4096² layout holds about 0.7 GB, room the map stages after the
-#: separation need (building one takes a few seconds, against minutes for the file).
+#: separation need (building one takes about a second, against tens of seconds for the file).
 CACHE_MAX_PIXELS = 2048 * 2048
 
 
