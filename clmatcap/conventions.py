@@ -322,12 +322,15 @@ def window_reduce(a: np.ndarray, op, size: int, *, cval: float | None = None) ->
     else:
         p = np.pad(a, half, mode="constant", constant_values=cval)
     h, w = a.shape
-    rows = p[:h]
-    for k in range(1, size):
-        rows = op(rows, p[k : k + h])
-    out = rows[:, :w]
-    for k in range(1, size):
-        out = op(out, rows[:, k : k + w])
+    if size == 1:
+        return p
+    # Each pass after the first reduces into the same buffer: no new full-size array per tap.
+    rows = op(p[:h], p[1 : 1 + h])
+    for k in range(2, size):
+        op(rows, p[k : k + h], out=rows)
+    out = op(rows[:, :w], rows[:, 1 : 1 + w])
+    for k in range(2, size):
+        op(out, rows[:, k : k + w], out=out)
     return out
 
 
