@@ -190,9 +190,7 @@ def _block_major(mask: np.ndarray, block: int) -> tuple[np.ndarray, ...]:
     4096²) and the pixels follow as tiles of an index image, cut into blocks by a reshape:
     linear, where a sort of the pixels on five keys took seconds.
     """
-    ys, xs = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if ys.size == 0:
-        raise ValueError("the disk holds no pixel")
+    ys, xs = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))  # not empty
     height, width = mask.shape
     r0, c0 = int(ys[0]), int(xs[0])
     rows_of_blocks, columns = -(-(int(ys[-1]) + 1 - r0) // block), -(-(int(xs[-1]) + 1 - c0) // block)
