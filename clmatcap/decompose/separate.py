@@ -41,10 +41,11 @@ Two exact evaluations share ``kernels/separate.cl``:
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pyopencl as cl
@@ -462,11 +463,19 @@ class Separation:
 
     low: np.ndarray
     high: np.ndarray
-    eroded: np.ndarray
     method: str
     timings_s: dict
+    # The erosion in the block layout and that layout: the pipeline never reads the erosion,
+    # so its (H, W, 3) image (200 MB at 4096²) is made only when asked for (``eroded``).
+    eroded_blocks: np.ndarray = field(repr=False)
+    geometry: DiskGeometry = field(repr=False)
     sources: str = "all"
     specks: int = 0  # dark specks filled in the erosion's sources
+
+    @functools.cached_property
+    def eroded(self) -> np.ndarray:
+        """The erosion (H, W, 3) float32, zero off the disk."""
+        return self.geometry.scatter(self.eroded_blocks)
 
 
 def separate(
@@ -537,8 +546,6 @@ def separate(
     t2 = time.perf_counter()
     low = geo.scatter(low_p)
     del low_p
-    eroded = geo.scatter(eroded_p)
-    del eroded_p
     # Float rounding of v·(n·n) may push the opening a hair above the input,
     # and trusted sources (raised specks) may push it well above at a speck.
     np.minimum(low, clamped, out=low)
@@ -548,7 +555,14 @@ def separate(
     t3 = time.perf_counter()
     timings = {"opening": t2 - t1, "layout": (t1 - t0) + (t3 - t2)}
     return Separation(
-        low=low, high=high, eroded=eroded, method=method, timings_s=timings, sources=sources, specks=specks
+        low=low,
+        high=high,
+        method=method,
+        timings_s=timings,
+        eroded_blocks=eroded_p,
+        geometry=geo,
+        sources=sources,
+        specks=specks,
     )
 
 
