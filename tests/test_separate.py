@@ -364,3 +364,14 @@ def test_robust_sources_blocks_equal_reference(ctx, block):
     finite = np.isfinite(ref.eroded)
     assert np.array_equal(finite, np.isfinite(fast.eroded))
     assert np.abs(fast.eroded[finite] - ref.eroded[finite]).max() <= 1e-5
+
+
+def test_separation_without_the_erosion_image_gives_the_same_components(ctx):
+    """The pipeline asks for no erosion image; the components do not change."""
+    disk = Disk.inscribed(48, 48)
+    rgb = _smooth_rgb(48)
+    full = separate(ctx, rgb, disk)
+    lean = separate(ctx, rgb, disk, erosion=False)
+    assert lean.eroded is None and full.eroded is not None
+    np.testing.assert_array_equal(lean.low, full.low)
+    np.testing.assert_array_equal(lean.high, full.high)

@@ -783,6 +783,7 @@ def split_components(
         method=method,
         sources=sources,
         untrusted=untrusted if untrusted is not None else np.zeros(rgb.shape[:2], bool),
+        erosion=False,
     )
     return {"low": split.low, "high": split.high}, "opening", split.specks
 

@@ -41,11 +41,10 @@ Two exact evaluations share ``kernels/separate.cl``:
 
 from __future__ import annotations
 
-import functools
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pyopencl as cl
@@ -463,19 +462,11 @@ class Separation:
 
     low: np.ndarray
     high: np.ndarray
+    eroded: np.ndarray | None  # (H, W, 3), zero off the disk; None unless asked for
     method: str
     timings_s: dict
-    # The erosion in the block layout and that layout: the pipeline never reads the erosion,
-    # so its (H, W, 3) image (200 MB at 4096²) is made only when asked for (``eroded``).
-    eroded_blocks: np.ndarray = field(repr=False)
-    geometry: DiskGeometry = field(repr=False)
     sources: str = "all"
     specks: int = 0  # dark specks filled in the erosion's sources
-
-    @functools.cached_property
-    def eroded(self) -> np.ndarray:
-        """The erosion (H, W, 3) float32, zero off the disk."""
-        return self.geometry.scatter(self.eroded_blocks)
 
 
 def separate(
@@ -487,6 +478,7 @@ def separate(
     sources: str = "trusted",
     untrusted: np.ndarray | None = None,
     block: int = BLOCK,
+    erosion: bool = True,
 ) -> Separation:
     """Split a MatCap into low- and high-frequency components (paper §4.1).
 
@@ -509,6 +501,9 @@ def separate(
     block : {4, 8}, keyword-only
         Block side of the branch and bound (``blocks``); the result is the
         same whichever is chosen, 8 is the fastest.
+    erosion : bool, keyword-only
+        Also return the erosion as an image (``eroded``); the pipeline does
+        not read it and saves the copy (200 MB at 4096²).
 
     Returns
     -------
@@ -546,6 +541,8 @@ def separate(
     t2 = time.perf_counter()
     low = geo.scatter(low_p)
     del low_p
+    eroded = geo.scatter(eroded_p) if erosion else None
+    del eroded_p
     # Float rounding of v·(n·n) may push the opening a hair above the input,
     # and trusted sources (raised specks) may push it well above at a speck.
     np.minimum(low, clamped, out=low)
@@ -555,14 +552,7 @@ def separate(
     t3 = time.perf_counter()
     timings = {"opening": t2 - t1, "layout": (t1 - t0) + (t3 - t2)}
     return Separation(
-        low=low,
-        high=high,
-        method=method,
-        timings_s=timings,
-        eroded_blocks=eroded_p,
-        geometry=geo,
-        sources=sources,
-        specks=specks,
+        low=low, high=high, eroded=eroded, method=method, timings_s=timings, sources=sources, specks=specks
     )
 
 
