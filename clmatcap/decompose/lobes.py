@@ -117,6 +117,11 @@ STARTS_REFINED = 2
 SEARCH_SAMPLES_MIN = 1500
 # A fit whose mean squared residual is within this factor of the noise variance is final.
 NOISE_FLOOR = 1.5
+# ν's logistic coordinate is clipped here (ν then lies within 5e-9 of its bound), and its slope
+# beyond is 0, the clipped function's own.  With the unclipped slope (about e^-|z|) MINPACK's
+# scaled step ran z to 1e11 at a bound and spent its trust region there, so the other
+# parameters crawled: 33 refinement steps where 22 reach a cost as low or lower.
+Z_CLIP = 20.0
 
 
 @dataclass
@@ -406,7 +411,7 @@ class _Model:
     def params(self, z: np.ndarray) -> np.ndarray:
         """(ν per filter, angles) of search parameters z."""
         nf = self.nfilt
-        nu = np.exp(self.log_lo + self.log_span / (1.0 + np.exp(-np.clip(z[:nf], -30, 30))))
+        nu = np.exp(self.log_lo + self.log_span / (1.0 + np.exp(-np.clip(z[:nf], -Z_CLIP, Z_CLIP))))
         return np.concatenate([nu, z[nf:]])
 
     def unparams(self, nu: np.ndarray) -> np.ndarray:
@@ -480,8 +485,8 @@ class _Model:
         nf, off = self.nfilt, int(self.ambient)
         g = s.design[off:].reshape(s.x.shape)
         # d ν / d z of the logistic scale (params)
-        frac = 1.0 / (1.0 + np.exp(-np.clip(z[:nf], -30, 30)))
-        dnu_dz = (s.p[:nf] * self.log_span * frac * (1.0 - frac))[:, None, None]
+        frac = 1.0 / (1.0 + np.exp(-np.clip(z[:nf], -Z_CLIP, Z_CLIP)))
+        dnu_dz = (s.p[:nf] * self.log_span * frac * (1.0 - frac) * (np.abs(z[:nf]) < Z_CLIP))[:, None, None]
         dt = np.stack([w.dt for w in s.warps])[:, None, :]
         dvar = np.array([w.dvar for w in s.warps])[:, None, None]
         # G = exp(-a²/2v), a = acos(x): dG/dx = G a / (v sin a), with a / sin a → 1 at a = 0
