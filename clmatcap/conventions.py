@@ -237,6 +237,23 @@ def rotation_matrix(axis, degrees: float) -> np.ndarray:
     return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * (k @ k)
 
 
+def _flat_rows(image: np.ndarray, *, in_place: bool = True) -> tuple[np.ndarray, int]:
+    """A 1D view of an image's pixels (pixel (j, i) at j * pitch + i), and the pitch.
+
+    A window of a wider array (a half of a dual paraboloid map) is viewed in
+    place, with the wider array's row length as the pitch: reshaping it would
+    copy the whole window (14 ms at 800², 0.4 s at 4096²) to read a few taps.
+    Without ``in_place``, or for other layouts, the pixels are copied and the pitch is the width.
+    """
+    h, w = image.shape[:2]
+    rows, cols = image.strides[:2]
+    if not in_place or image.flags.c_contiguous or h < 2 or cols <= 0 or rows <= 0 or rows % cols:
+        return np.ascontiguousarray(image).reshape((h * w,) + image.shape[2:]), w
+    pitch = rows // cols
+    shape = ((h - 1) * pitch + w,) + image.shape[2:]
+    return np.lib.stride_tricks.as_strided(image, shape, (cols,) + image.strides[2:], writeable=False), pitch
+
+
 def bilinear(
     image: np.ndarray, x, y, *, outside: str = "clamp", usable: np.ndarray | None = None
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
@@ -277,10 +294,11 @@ def bilinear(
     weight = np.zeros(fx.shape)
     # Per axis once: the clamped index of each tap and whether it is inside; the image and the
     # mask are read by flat index (a 1D take is several times cheaper than a 2D fancy index).
-    cols = [(np.clip(i0 + d, 0, w - 1), (i0 + d >= 0) & (i0 + d < w)) for d in (0, 1)]
-    rows = [(np.clip(j0 + d, 0, h - 1) * w, (j0 + d >= 0) & (j0 + d < h)) for d in (0, 1)]
-    flat_image = image.reshape((h * w,) + image.shape[2:])
+    # A usable mask has rows of w pixels: the image is then read with the same pitch.
+    flat_image, pitch = _flat_rows(image, in_place=usable is None)
     flat_usable = None if usable is None else np.asarray(usable).reshape(-1)
+    cols = [(np.clip(i0 + d, 0, w - 1), (i0 + d >= 0) & (i0 + d < w)) for d in (0, 1)]
+    rows = [(np.clip(j0 + d, 0, h - 1) * pitch, (j0 + d >= 0) & (j0 + d < h)) for d in (0, 1)]
     for di, dj, wt in (
         (0, 0, (1 - ax) * (1 - ay)),
         (1, 0, ax * (1 - ay)),
@@ -305,14 +323,37 @@ def bilinear(
     return total, valid
 
 
+#: From this window size on, minima and maxima are taken over doubling runs (log2 passes per
+#: axis) rather than tap by tap in place.
+DOUBLING_SIZE = 9
+
+
+def _doubled_runs(p: np.ndarray, op, size: int, n: int, *, axis: int) -> np.ndarray:
+    """``op`` (np.minimum or np.maximum) over the ``n`` runs of ``size`` consecutive entries along
+    ``axis`` of ``p``: runs of 1, 2, 4, ... entries, then two overlapping runs of the largest
+    such length cover each window (exact, as a minimum or maximum counts no entry twice)."""
+
+    def part(a, start, length):
+        return a[start : start + length] if axis == 0 else a[:, start : start + length]
+
+    run, span = p, 1
+    while 2 * span <= size:
+        length = run.shape[axis] - span
+        run = op(part(run, 0, length), part(run, span, length))
+        span *= 2
+    return op(part(run, 0, n), part(run, size - span, n))
+
+
 def window_reduce(a: np.ndarray, op, size: int, *, cval: float | None = None) -> np.ndarray:
     """``op`` (np.add, np.minimum or np.maximum) over each pixel's ``size`` × ``size`` window
     (odd size, centred) of a 2D image, separably by slicing.
 
     Beyond the image the window reads ``cval``, or the nearest edge value when it is None
     (scipy.ndimage's ``constant`` and ``nearest`` modes; ``nearest`` is also ``reflect`` for
-    three taps).  Minima and maxima equal scipy's filters exactly, sums to rounding, at a
-    fifth of the cost of its generic line filters on these small windows.
+    three taps, and for minima and maxima at any size, since a reflected window holds no value
+    its clipped window lacks).  Minima and maxima equal scipy's filters exactly, sums to
+    rounding, at a fifth of the cost of its generic line filters on these small windows; from
+    ``DOUBLING_SIZE`` on, minima and maxima take log2(size) passes per axis instead of size.
     """
     half = size // 2
     if size % 2 != 1:
@@ -324,6 +365,8 @@ def window_reduce(a: np.ndarray, op, size: int, *, cval: float | None = None) ->
     h, w = a.shape
     if size == 1:
         return p
+    if size >= DOUBLING_SIZE and op in (np.minimum, np.maximum):
+        return _doubled_runs(_doubled_runs(p, op, size, h, axis=0), op, size, w, axis=1)
     # Each pass after the first reduces into the same buffer: no new full-size array per tap.
     rows = op(p[:h], p[1 : 1 + h])
     for k in range(2, size):

@@ -148,6 +148,29 @@ def test_bilinear_matches_scipy(outside, mode):
     np.testing.assert_allclose(got, want, atol=1e-12)
 
 
+def test_bilinear_of_a_window_reads_it_in_place_and_equals_its_copy():
+    # Halves of a paraboloid map, a channel slice, a column step and a flipped view: the window
+    # views are read with their parent's row pitch (no copy), the others are copied; all sample
+    # exactly as their contiguous copies do, edges and usable taps included.
+    rng = np.random.default_rng(6)
+    parent = rng.random((9, 26, 4))
+    x, y = rng.uniform(-2, 15, 300), rng.uniform(-2, 11, 300)
+    usable = rng.random((9, 13)) > 0.2
+    for view in (parent[:, 13:, :3], parent[:, :13, 1], parent[:, ::2], parent[::-1, 3:16]):
+        for kwargs in ({}, {"outside": "zero"}):
+            np.testing.assert_array_equal(
+                conventions.bilinear(view, x, y, **kwargs),
+                conventions.bilinear(np.ascontiguousarray(view), x, y, **kwargs),
+            )
+        for got, want in zip(
+            conventions.bilinear(view, x, y, usable=usable),
+            conventions.bilinear(np.ascontiguousarray(view), x, y, usable=usable),
+        ):
+            np.testing.assert_array_equal(got, want)
+    flat, pitch = conventions._flat_rows(parent[:, 13:, :3])
+    assert pitch == 26 and np.shares_memory(flat, parent)
+
+
 def test_bilinear_usable_renormalises_over_usable_taps():
     image = np.arange(16.0).reshape(4, 4)
     usable = np.ones((4, 4), bool)

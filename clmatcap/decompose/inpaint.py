@@ -615,7 +615,10 @@ def _is_large_disc(uj: np.ndarray, ui: np.ndarray, centre: tuple[float, float]) 
     count = int(uj.size)
     if count < DISC_MIN_TEXELS:
         return False
-    reach = np.hypot(ui + 0.5 - centre[0], centre[1] - (uj + 0.5)).max()
+    # The farthest texel of a row from the centre is its first or its last (texels come row by row).
+    ends = np.flatnonzero(np.diff(uj)) if count > 1 else np.zeros(0, np.intp)
+    ends = np.concatenate([[0], ends, ends + 1, [count - 1]])
+    reach = np.hypot(ui[ends] + 0.5 - centre[0], centre[1] - (uj[ends] + 0.5)).max()
     return count >= DISC_MIN_FILL * np.pi * reach**2
 
 
@@ -725,8 +728,8 @@ def inpaint_blind_spot(
         pmap, known = _reach_the_back(pmap, known, size, overwrite=overwrite)
         back_unknown = ~known[:, size:]
         overwrite = True  # pmap is now this function's own float32 copy (or the caller's, as asked)
+    # Every unknown texel is written below and none is read first: what they hold does not matter.
     result = np.array(pmap, dtype=np.float32, copy=None if overwrite else True)
-    np.copyto(result, 0.0, where=~known[..., None])
     if back_unknown.any():
         # Solve in the box of the blind spot and its ring; -z is the back half's centre.
         ys, xs = _crop(back_unknown)
