@@ -129,17 +129,23 @@ def test_peaks_in_the_bright_box_match_the_whole_image(seed):
     # bright spots, one at the image's edge, where the filter's reflection matters
     for r, c in ((5, 60), (60, 60), (90, 30)):
         image[r, c] += 2.0
-    found = lobes._peaks(image, disk, trusted, 4)
+    found = lobes._peaks(image, disk, lobes._peak_support(trusted), 4)
     assert found == _peaks_reference(image, disk, trusted, 4)
     assert len(found) >= 2
-    assert lobes._peaks(image, disk, trusted, 1) == _peaks_reference(image, disk, trusted, 1) == found[:1]
+    assert (
+        lobes._peaks(image, disk, lobes._peak_support(trusted), 1)
+        == _peaks_reference(image, disk, trusted, 1)
+        == found[:1]
+    )
 
 
 def test_single_peak_with_a_tied_top_takes_the_full_search():
     disk = Disk.inscribed(64, 64)
     trusted = disk_mask(disk)
     image = np.full((64, 64), 0.5)  # a flat top: every pixel ties
-    assert lobes._peaks(image, disk, trusted, 1) == _peaks_reference(image, disk, trusted, 1)
+    assert lobes._peaks(image, disk, lobes._peak_support(trusted), 1) == _peaks_reference(
+        image, disk, trusted, 1
+    )
 
 
 def test_outlier_mask_and_noise_match_the_plain_forms():
@@ -245,8 +251,8 @@ def test_disc_sampler_cache_is_bounded_by_bytes(monkeypatch):
     assert all(entry[0][0] != "bytes-d" for entry in inpaint._samplers)
 
 
-@pytest.mark.parametrize("size", [3, 5])
-@pytest.mark.parametrize("shape", [(3, 3), (5, 9), (64, 48)])
+@pytest.mark.parametrize("size", [3, 5, 9, 15, 41])
+@pytest.mark.parametrize("shape", [(1, 1), (3, 3), (5, 9), (64, 48)])
 def test_window_reduce_is_scipys_filter(shape, size):
     rng = np.random.default_rng(8)
     a = rng.uniform(size=shape).astype(np.float32)
@@ -259,6 +265,10 @@ def test_window_reduce_is_scipys_filter(shape, size):
         got = conventions.window_reduce(b, np.maximum, size, cval=None if cval is None else -cval)
         kw = {"mode": mode} if cval is None else {"mode": mode, "cval": -cval}
         assert np.array_equal(got, ndimage.maximum_filter(b, size=size, **kw))
+    # scipy's default (reflect) reads no value beyond the clipped window: the same extremes
+    assert np.array_equal(
+        conventions.window_reduce(b, np.maximum, size), ndimage.maximum_filter(b, size=size)
+    )
     c = rng.uniform(size=shape)
     expected = ndimage.uniform_filter(c, size, mode="nearest") * size * size
     np.testing.assert_allclose(conventions.window_reduce(c, np.add, size), expected, rtol=1e-12)

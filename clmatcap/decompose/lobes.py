@@ -254,18 +254,29 @@ def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     return out
 
 
-def _peaks(
-    image: np.ndarray, disk: Disk, trusted: np.ndarray, count: int, *, weight: np.ndarray | None = None
-) -> list[tuple[int, int]]:
+class _PeakSupport(NamedTuple):
+    """What :func:`_peaks` needs of the trusted mask, made once for all the seeds."""
+
+    trusted: np.ndarray
+    weight: np.ndarray  # the smoothed mask, kept from 0: each smoothed seed's normaliser
+    valid: np.ndarray  # trusted pixels whose neighbourhood is more than half trusted
+
+
+def _peak_support(trusted: np.ndarray) -> _PeakSupport:
+    weight = ndimage.gaussian_filter(trusted.astype(np.float64), 1.0)
+    return _PeakSupport(trusted, np.maximum(weight, 1e-9), trusted & (weight > 0.5))
+
+
+def _peaks(image: np.ndarray, disk: Disk, support: _PeakSupport, count: int) -> list[tuple[int, int]]:
     """Up to ``count`` local maxima (row, col) of a smoothed image, brightest first, well apart.
 
-    ``weight`` is the smoothed ``trusted`` mask, when the caller has it already.
+    The image is smoothed over its trusted pixels (normalised by the smoothed mask) and read
+    where ``support.valid``.
     """
-    sm = ndimage.gaussian_filter(np.where(trusted, image, 0.0), 1.0)
-    w = ndimage.gaussian_filter(trusted.astype(np.float64), 1.0) if weight is None else weight
-    sm = np.where(trusted & (w > 0.5), sm / np.maximum(w, 1e-9), -np.inf)
-    top = float(np.max(sm)) if np.isfinite(sm).any() else 0.0
-    if not top > 0.0:
+    sm = ndimage.gaussian_filter(np.where(support.trusted, image, 0.0), 1.0)
+    sm = np.divide(sm, support.weight, out=np.full(sm.shape, -np.inf), where=support.valid)
+    top = float(np.max(sm))
+    if not top > 0.0:  # nothing valid (-inf), or nothing bright
         return []
     if count == 1:
         # The brightest pixel is a maximum of its window: when it alone holds the top value,
@@ -283,7 +294,7 @@ def _peaks(
     r0, c0 = max(int(ys[0]) - half, 0), max(int(xs[0]) - half, 0)
     box = (slice(r0, int(ys[-1]) + half + 1), slice(c0, int(xs[-1]) + half + 1))
     crop = sm[box]
-    rows, cols = np.nonzero((crop == ndimage.maximum_filter(crop, size=size)) & bright[box])
+    rows, cols = np.nonzero((crop == window_reduce(crop, np.maximum, size)) & bright[box])
     rows, cols = rows + r0, cols + c0
     order = np.argsort(-sm[rows, cols])
     picked: list[tuple[int, int]] = []
@@ -708,11 +719,11 @@ def _starting_lights(lum, disk: Disk, mask, seeds_high, seeds_low, nu_high_start
     # Highlights place lights best; a weak, broad highlight may be gone from
     # the high-frequency image, so the data's own peaks come next.
     seeds = ((seeds_high, mu_h0, MAX_LIGHTS), (lum, mu_h0, MAX_LIGHTS), (seeds_low, mu_of_nu(0.6), 1))
-    weight = ndimage.gaussian_filter(mask.astype(np.float64), 1.0)
+    support = _peak_support(mask)
     for seed, mu0, count in seeds:
         if seed is None:
             continue
-        for r, c in _peaks(seed, disk, mask, count, weight=weight):
+        for r, c in _peaks(seed, disk, support, count):
             th, ph = _warp_one(_pixel_normal(disk, r, c), mu0)
             if all(math.hypot(th - a, (ph - b) * math.sin(th)) > 0.15 for a, b in starts):
                 starts.append((th, ph))
