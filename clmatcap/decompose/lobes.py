@@ -413,6 +413,7 @@ class _Model:
         bounds = np.array([NU_LOW_BOUNDS if f == "low" else NU_HIGH_BOUNDS for f in filters])
         self.log_lo, self.log_span = np.log(bounds[:, 0]), np.log(bounds[:, 1] / bounds[:, 0])
         self._key = None
+        self._jacobian_key = None
         self._free = None
         self.evaluations = 0
 
@@ -522,6 +523,9 @@ class _Model:
         columns, an angle its light's column in each block; all slopes are analytic
         (:meth:`_slopes`), from the lobes the residual evaluated.
         """
+        key = (z.tobytes(), None if which is None else which.tobytes())
+        if key == self._jacobian_key:  # leastsq checks the Jacobian's shape at the start, then
+            return self._jacobian  # MINPACK asks for it there again
         s = self._at(z)
         nf, off = self.nfilt, int(self.ambient)
         m, n = s.design.shape
@@ -552,7 +556,8 @@ class _Model:
             dr = dac + dc.T @ af
         else:
             dr = dac
-        return dr.T / self.weight_scale
+        self._jacobian_key, self._jacobian = key, dr.T / self.weight_scale
+        return self._jacobian
 
 
 def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None, *, tol: float = REFINE_TOL):
@@ -575,25 +580,38 @@ def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None
 
         x0 = z0[free]
     try:
-        res = optimize.least_squares(
-            fun,
-            x0,
-            jac=jac,
-            method="lm",
-            x_scale="jac",
-            max_nfev=MAX_EVALUATIONS,
-            xtol=tol,
-            ftol=tol,
+        if not np.all(np.isfinite(fun(x0))):
+            raise ValueError("residuals are not finite at the start")
+        # MINPACK's lmder as least_squares(method="lm", x_scale="jac") calls it, through
+        # leastsq: least_squares evaluates the Jacobian once more at the answer, for an
+        # optimality figure the search does not read.
+        x, _, info, message, status = optimize.leastsq(
+            fun, x0, Dfun=jac, full_output=True, ftol=tol, xtol=tol, gtol=1e-8, maxfev=MAX_EVALUATIONS
         )
     except (ValueError, np.linalg.LinAlgError) as exc:  # degenerate design
         log.debug("lobe fit from %s failed: %s", model.params(z0)[: model.nfilt], exc)
         return None
-    if free is not None:
-        res.x = full(res.x)
+    res = _Refined(
+        full(x) if free is not None else x,
+        0.5 * float(info["fvec"] @ info["fvec"]),
+        int(info["nfev"]),
+        status in (1, 2, 3, 4),
+        message,
+    )
     log.debug(
         "from ν=%s: cost %.3g after %d evaluations", model.params(z0)[: model.nfilt], res.cost, res.nfev
     )
     return res
+
+
+class _Refined(NamedTuple):
+    """What the search reads of a refinement (scipy's OptimizeResult fields of the same names)."""
+
+    x: np.ndarray
+    cost: float  # half the sum of squared weighted residuals
+    nfev: int
+    success: bool
+    message: str
 
 
 class _Search:
