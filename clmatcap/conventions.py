@@ -323,37 +323,14 @@ def bilinear(
     return total, valid
 
 
-#: From this window size on, minima and maxima are taken over doubling runs (log2 passes per
-#: axis) rather than tap by tap in place.
-DOUBLING_SIZE = 9
-
-
-def _doubled_runs(p: np.ndarray, op, size: int, n: int, *, axis: int) -> np.ndarray:
-    """``op`` (np.minimum or np.maximum) over the ``n`` runs of ``size`` consecutive entries along
-    ``axis`` of ``p``: runs of 1, 2, 4, ... entries, then two overlapping runs of the largest
-    such length cover each window (exact, as a minimum or maximum counts no entry twice)."""
-
-    def part(a, start, length):
-        return a[start : start + length] if axis == 0 else a[:, start : start + length]
-
-    run, span = p, 1
-    while 2 * span <= size:
-        length = run.shape[axis] - span
-        run = op(part(run, 0, length), part(run, span, length))
-        span *= 2
-    return op(part(run, 0, n), part(run, size - span, n))
-
-
 def window_reduce(a: np.ndarray, op, size: int, *, cval: float | None = None) -> np.ndarray:
     """``op`` (np.add, np.minimum or np.maximum) over each pixel's ``size`` × ``size`` window
     (odd size, centred) of a 2D image, separably by slicing.
 
     Beyond the image the window reads ``cval``, or the nearest edge value when it is None
     (scipy.ndimage's ``constant`` and ``nearest`` modes; ``nearest`` is also ``reflect`` for
-    three taps, and for minima and maxima at any size, since a reflected window holds no value
-    its clipped window lacks).  Minima and maxima equal scipy's filters exactly, sums to
-    rounding, at a fifth of the cost of its generic line filters on these small windows; from
-    ``DOUBLING_SIZE`` on, minima and maxima take log2(size) passes per axis instead of size.
+    three taps).  Minima and maxima equal scipy's filters exactly, sums to rounding, at a
+    fifth of the cost of its generic line filters on these small windows.
     """
     half = size // 2
     if size % 2 != 1:
@@ -365,8 +342,6 @@ def window_reduce(a: np.ndarray, op, size: int, *, cval: float | None = None) ->
     h, w = a.shape
     if size == 1:
         return p
-    if size >= DOUBLING_SIZE and op in (np.minimum, np.maximum):
-        return _doubled_runs(_doubled_runs(p, op, size, h, axis=0), op, size, w, axis=1)
     # Each pass after the first reduces into the same buffer: no new full-size array per tap.
     rows = op(p[:h], p[1 : 1 + h])
     for k in range(2, size):

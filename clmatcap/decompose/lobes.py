@@ -294,7 +294,7 @@ def _peaks(image: np.ndarray, disk: Disk, support: _PeakSupport, count: int) -> 
     r0, c0 = max(int(ys[0]) - half, 0), max(int(xs[0]) - half, 0)
     box = (slice(r0, int(ys[-1]) + half + 1), slice(c0, int(xs[-1]) + half + 1))
     crop = sm[box]
-    rows, cols = np.nonzero((crop == window_reduce(crop, np.maximum, size)) & bright[box])
+    rows, cols = np.nonzero((crop == ndimage.maximum_filter(crop, size=size)) & bright[box])
     rows, cols = rows + r0, cols + c0
     order = np.argsort(-sm[rows, cols])
     picked: list[tuple[int, int]] = []
