@@ -560,6 +560,16 @@ class _Model:
         return self._jacobian
 
 
+class _Refined(NamedTuple):
+    """What the search reads of a refinement (scipy's OptimizeResult fields of the same names)."""
+
+    x: np.ndarray
+    cost: float  # half the sum of squared weighted residuals
+    nfev: int
+    success: bool
+    message: str
+
+
 def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None, *, tol: float = REFINE_TOL):
     """Levenberg-Marquardt from z0 over the free parameters (a bool mask; all by default), to ``tol``."""
     if free is None:
@@ -602,16 +612,6 @@ def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None
         "from ν=%s: cost %.3g after %d evaluations", model.params(z0)[: model.nfilt], res.cost, res.nfev
     )
     return res
-
-
-class _Refined(NamedTuple):
-    """What the search reads of a refinement (scipy's OptimizeResult fields of the same names)."""
-
-    x: np.ndarray
-    cost: float  # half the sum of squared weighted residuals
-    nfev: int
-    success: bool
-    message: str
 
 
 class _Search:
