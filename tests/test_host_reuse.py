@@ -270,3 +270,25 @@ def test_window_reduce_is_scipys_filter(shape, size):
     np.testing.assert_allclose(conventions.window_reduce(c, np.add, size), expected, rtol=1e-12)
     with pytest.raises(ValueError, match="odd"):
         conventions.window_reduce(c, np.add, 4)
+
+
+@pytest.mark.parametrize("reach", [2, 5, 46])
+def test_the_roi_finders_one_sided_extremes_are_the_two_windows(reach):
+    """rois._one_sided filters once for both sides of the reach, and the two-sided extremes are one
+    centred window: the same values as the four one-sided windows the rule names."""
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+    from clmatcap.decompose import rois
+
+    rng = np.random.default_rng(reach)
+    a = rng.normal(size=(7, 3 * reach + 11))
+    a[:, :3] = np.inf
+    a[2, -4:] = -np.inf
+    size = reach + 1
+    for filt in (minimum_filter1d, maximum_filter1d):
+        left = filt(a, size, axis=1, origin=reach - size // 2, mode="nearest")
+        right = filt(a, size, axis=1, origin=-(size // 2), mode="nearest")
+        got = rois._one_sided(filt, a, reach)
+        assert np.array_equal(got[0], left) and np.array_equal(got[1], right)
+        both = np.minimum(left, right) if filt is minimum_filter1d else np.maximum(left, right)
+        assert np.array_equal(filt(a, 2 * reach + 1, axis=1, mode="nearest"), both)

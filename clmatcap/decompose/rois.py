@@ -130,11 +130,17 @@ def _smooth_masked(prof: np.ndarray, ok: np.ndarray, sigma: float) -> np.ndarray
     return np.where(ok & (den > 1e-6), num / np.where(den > 1e-6, den, 1.0), np.nan)
 
 
-def _one_sided(filt, a: np.ndarray, reach: int, *, left: bool) -> np.ndarray:
-    """``filt`` (a scipy 1D rank filter) over [n - reach, n] (left) or [n, n + reach] along axis 1."""
+def _one_sided(filt, a: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
+    """``filt`` (a scipy 1D rank filter) along axis 1 over [n - reach, n] and over [n, n + reach].
+
+    One pass: beyond the line's end the "nearest" mode repeats its last value, so the window
+    [n, n + reach] is the window [m - reach, m] at m = n + reach of the line extended by that
+    many copies of it.
+    """
     size = reach + 1
-    origin = reach - size // 2 if left else -(size // 2)
-    return filt(a, size, axis=1, origin=origin, mode="nearest")
+    ext = np.concatenate([a, np.repeat(a[:, -1:], reach, axis=1)], axis=1)
+    left = filt(ext, size, axis=1, origin=reach - size // 2, mode="nearest")
+    return left[:, : a.shape[1]], left[:, reach:]
 
 
 def _shifted(a: np.ndarray, k: int) -> np.ndarray:
@@ -185,10 +191,8 @@ def find_roi_candidates(
     big = np.where(valid, p, np.inf)
     low = np.where(valid, p, -np.inf)
     # one-sided minima / maxima over [n - reach, n] and [n, n + reach]
-    left_min = _one_sided(minimum_filter1d, big, reach, left=True)
-    right_min = _one_sided(minimum_filter1d, big, reach, left=False)
-    left_max = _one_sided(maximum_filter1d, low, reach, left=True)
-    right_max = _one_sided(maximum_filter1d, low, reach, left=False)
+    left_min, right_min = _one_sided(minimum_filter1d, big, reach)
+    left_max, right_max = _one_sided(maximum_filter1d, low, reach)
 
     rho = np.abs(np.sin(t))[None, :]
     cos_t = np.cos(t)[None, :]
@@ -233,14 +237,9 @@ def find_roi_candidates(
         dfull[:, 1:-1] = d
         d_min = np.where(np.isfinite(dfull), dfull, np.inf)
         d_max = np.where(np.isfinite(dfull), dfull, -np.inf)
-        d_lo = np.minimum(
-            _one_sided(minimum_filter1d, d_min, reach, left=True),
-            _one_sided(minimum_filter1d, d_min, reach, left=False),
-        )
-        d_hi = np.maximum(
-            _one_sided(maximum_filter1d, d_max, reach, left=True),
-            _one_sided(maximum_filter1d, d_max, reach, left=False),
-        )
+        # the extremes over both sides of the reach, [n - reach, n + reach]
+        d_lo = minimum_filter1d(d_min, 2 * reach + 1, axis=1, mode="nearest")
+        d_hi = maximum_filter1d(d_max, 2 * reach + 1, axis=1, mode="nearest")
         opposite = np.where(d > 0, -d_lo[:, 1:-1], d_hi[:, 1:-1])
         step_kept = (np.where(d > 0, far, -far) >= 0.5 * rise) & (opposite <= 0.25 * ad)
         w_e = rise / (math.sqrt(2.0 * math.pi) * ad)
