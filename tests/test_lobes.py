@@ -140,3 +140,96 @@ def test_projection_jacobian_of_some_parameters_is_those_columns():
     model, z = _model_problem(0)
     which = np.array([1, 3, 4])
     np.testing.assert_allclose(model.jacobian(z, which), model.jacobian(z)[:, which], rtol=1e-9, atol=1e-11)
+
+
+def _loop_inputs(seed: int, nf: int, nk: int, n: int) -> dict:
+    """Inputs for the fused loops as the model makes them, with the edge cases put in: cosines
+    just outside [-1, 1] (rounding), exactly ±1, and angles at and below the 1e-4 switch."""
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(0.0, 1.6, (nf, n))
+    dphi = rng.uniform(-np.pi, np.pi, (nk, n))
+    th_l = rng.uniform(0.0, 1.5, nk)
+    x = np.clip(rng.uniform(-1.0, 1.0, (nf, nk, n)), -1.0, 1.0)
+    x.flat[:6] = [1.0, -1.0, np.cos(1e-4), np.cos(0.5e-4), np.nextafter(1.0, 0.0), 0.0]
+    ang = np.arccos(x)
+    var = rng.uniform(1e-4, 1.0, nf)
+    return {
+        "sin_t": np.sin(t),
+        "cos_t": np.cos(t),
+        "dt": rng.normal(size=(nf, n)),
+        "cos_d": np.cos(dphi),
+        "sin_d": np.sin(dphi),
+        "sin_l": np.sin(th_l),
+        "cos_l": np.cos(th_l),
+        "x": x,
+        "ang": ang,
+        "var": var,
+        "g": np.exp(-(ang * ang) / (2.0 * var[:, None, None])),
+        "var_term": rng.normal(size=nf),
+        "dnu_dz": rng.normal(size=nf),
+    }
+
+
+@pytest.mark.parametrize("nf, nk, n", [(2, 4, 301), (1, 1, 17), (2, 5, 1)])
+def test_fused_loops_equal_the_numpy_expressions_bit_for_bit(nf, nk, n):
+    """lobe_loops does in one loop what the numpy expressions below do in passes, each value
+    rounded as numpy rounds it: the fit must not change by a bit."""
+    from clmatcap.decompose.lobe_loops import amplitude_weighted, lobe_cosines, lobe_exponents, lobe_slopes
+
+    a = _loop_inputs(nf * 100 + nk, nf, nk, n)
+    sin_t, cos_t = a["sin_t"][:, None, :], a["cos_t"][:, None, :]
+    sin_l, cos_l = a["sin_l"][:, None], a["cos_l"][:, None]
+    var = a["var"][:, None, None]
+
+    # cosines past ±1 by rounding are clipped
+    wide = {k: a[k] * 1.0000001 for k in ("sin_t", "cos_t")}
+    expected = np.clip(
+        wide["sin_t"][:, None, :] * (a["cos_d"] * sin_l) + wide["cos_t"][:, None, :] * cos_l, -1, 1
+    )
+    got = np.empty((nf, nk, n))
+    lobe_cosines(wide["sin_t"], wide["cos_t"], a["cos_d"], a["sin_l"], a["cos_l"], got)
+    assert np.array_equal(got, expected)
+
+    got = np.empty((nf, nk, n))
+    lobe_exponents(a["ang"], -0.5 / a["var"], got)
+    assert np.array_equal(got, (a["ang"] * a["ang"]) * (-0.5 / var))
+
+    g, x, ang = a["g"], a["x"], a["ang"]
+    sin_a = np.sqrt(np.maximum(1.0 - x * x, 0.0))
+    with np.errstate(divide="ignore"):  # x = -1: a / sin a is infinite, in the loop as in numpy
+        ratio = np.divide(ang, sin_a, out=np.ones_like(sin_a), where=ang > 1e-4)
+    scale = g * ratio / var
+    dx_nu = a["dt"][:, None, :] * (cos_t * (a["cos_d"] * sin_l) - sin_t * cos_l)
+    dx_th = sin_t * (a["cos_d"] * cos_l) - cos_t * sin_l
+    dx_ph = sin_t * (a["sin_d"] * sin_l)
+    d_nu = (scale * dx_nu + g * (ang * ang) * a["var_term"][:, None, None]) * a["dnu_dz"][:, None, None]
+    got = [np.empty((nf, nk, n)) for _ in range(3)]
+    lobe_slopes(
+        g,
+        x,
+        ang,
+        a["var"],
+        a["sin_t"],
+        a["cos_t"],
+        a["dt"],
+        a["cos_d"],
+        a["sin_d"],
+        a["sin_l"],
+        a["cos_l"],
+        a["var_term"],
+        a["dnu_dz"],
+        *got,
+    )
+    for mine, theirs in zip(got, (d_nu, scale * dx_th, scale * dx_ph)):
+        assert np.array_equal(mine, theirs)
+
+    rng = np.random.default_rng(n)
+    d_nu, d_th, d_ph = (rng.normal(size=(nf, nk, n)) for _ in range(3))  # finite, unlike at x = -1
+    coef = rng.random((nf, nk))
+    coef[0, 0] = 0.0  # a dropped amplitude
+    got = np.empty((nf + 2 * nk, n))
+    amplitude_weighted(d_nu, d_th, d_ph, coef, got)
+    c = coef[..., None]
+    assert np.array_equal(got[:nf], (d_nu * c).sum(axis=1))
+    assert np.array_equal(got[nf::2], (d_th * c).sum(axis=0))
+    assert np.array_equal(got[nf + 1 :: 2], (d_ph * c).sum(axis=0))

@@ -55,7 +55,9 @@ Fit
     usually confirms at once.
 
     One module for the model, its Jacobian and the search (about 780
-    lines): they are read together.
+    lines): they are read together.  The per-sample arithmetic of the lobes
+    and their slopes runs as single loops (:mod:`clmatcap.decompose.lobe_loops`,
+    numba), bit for bit the numpy expressions they replace.
 
 Samples
     Disk pixels, taken on a grid thinned so that about ``SAMPLES_TARGET``
@@ -83,6 +85,7 @@ import numpy as np
 from scipy import ndimage, optimize
 
 from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv, window_reduce
+from clmatcap.decompose.lobe_loops import amplitude_weighted, lobe_cosines, lobe_exponents, lobe_slopes
 
 log = logging.getLogger(__name__)
 
@@ -363,8 +366,8 @@ def _nnls_normal(
 
 class _Point(NamedTuple):
     """Everything :class:`_Model` evaluated at one z: the residual, and for the Jacobian at the
-    same z its factors (the class docstring: sin t and cos t (F, 1, N), the variances (F, 1, 1),
-    sin θ_l and cos θ_l (K, 1), cos and sin of φ - φ_l (K, N)) and the lobes' cosines and
+    same z its factors (the class docstring: sin t and cos t (F, N), the variances (F,),
+    sin θ_l and cos θ_l (K,), cos and sin of φ - φ_l (K, N)) and the lobes' cosines and
     angles (F, K, N)."""
 
     p: np.ndarray
@@ -455,21 +458,21 @@ class _Model:
             p = self.params(z)
             nf, off = self.nfilt, int(self.ambient)
             ws = [self.warped(float(nu)) for nu in p[:nf]]
-            sin_t = np.stack([w.sin for w in ws])[:, None, :]
-            cos_t = np.stack([w.cos for w in ws])[:, None, :]
-            var = np.array([w.var for w in ws])[:, None, None]
+            sin_t = np.stack([w.sin for w in ws])
+            cos_t = np.stack([w.cos for w in ws])
+            var = np.array([w.var for w in ws])
             th, ph = p[nf::2], p[nf + 1 :: 2]
-            sin_l, cos_l = np.sin(th)[:, None], np.cos(th)[:, None]
+            sin_l, cos_l = np.sin(th), np.cos(th)
             cos_d = np.stack([np.cos(ph), np.sin(ph)], axis=1) @ self._azimuth
             sin_d = np.stack([-np.sin(ph), np.cos(ph)], axis=1) @ self._azimuth
-            x = sin_t * (cos_d * sin_l) + cos_t * cos_l
-            np.clip(x, -1.0, 1.0, out=x)
-            ang = np.arccos(x)
             k, n = th.size, self.data.size
+            x = np.empty((nf, k, n))
+            lobe_cosines(sin_t, cos_t, cos_d, sin_l, cos_l, x)
+            ang = np.arccos(x)
             design = np.empty((off + nf * k, n))
             design[:off] = 1.0
             lobes = design[off:].reshape(nf, k, n)
-            np.multiply(ang * ang, -0.5 / var, out=lobes)
+            lobe_exponents(ang, -0.5 / var, lobes)
             np.exp(lobes, out=lobes)
             coef, r, ridge, gram = self.solve(design)
             self._key = key
@@ -495,24 +498,34 @@ class _Model:
         """dG/dz of every lobe for its filter's ν coordinate, and dG/dθ and dG/dφ for its light's
         angles (F, K, N each), all analytic from the point ``s`` that the residual evaluated."""
         nf, off = self.nfilt, int(self.ambient)
-        g = s.design[off:].reshape(s.x.shape)
         # d ν / d z of the logistic scale (params)
         frac = 1.0 / (1.0 + np.exp(-np.clip(z[:nf], -Z_CLIP, Z_CLIP)))
-        dnu_dz = (s.p[:nf] * self.log_span * frac * (1.0 - frac) * (np.abs(z[:nf]) < Z_CLIP))[:, None, None]
-        dt = np.stack([w.dt for w in s.warps])[:, None, :]
-        dvar = np.array([w.dvar for w in s.warps])[:, None, None]
+        dnu_dz = s.p[:nf] * self.log_span * frac * (1.0 - frac) * (np.abs(z[:nf]) < Z_CLIP)
+        dvar = np.array([w.dvar for w in s.warps])
         # G = exp(-a²/2v), a = acos(x): dG/dx = G a / (v sin a), with a / sin a → 1 at a = 0
-        # (within 2e-9 below a = 1e-4); sin a from x = cos a (np.sin costs 5 times as much)
-        sin_a = np.sqrt(np.maximum(1.0 - s.x * s.x, 0.0))
-        ratio = np.divide(s.ang, sin_a, out=np.ones_like(sin_a), where=s.ang > 1e-4)
-        scale = g * ratio / s.var
-        # dx/dν through the warp (dt), dx/dθ_l and dx/dφ_l through the light
-        dx_nu = dt * (s.cos_t * (s.cos_d * s.sin_l) - s.sin_t * s.cos_l)
-        dx_th = s.sin_t * (s.cos_d * s.cos_l) - s.cos_t * s.sin_l
-        dx_ph = s.sin_t * (s.sin_d * s.sin_l)
-        # ν also moves the variance: dG/dv = G a² / 2v²
-        d_nu = (scale * dx_nu + g * (s.ang * s.ang) * (dvar / (2.0 * s.var * s.var))) * dnu_dz
-        return d_nu, scale * dx_th, scale * dx_ph
+        # (within 2e-9 below a = 1e-4); sin a from x = cos a.  dx/dν is through the warp (dt),
+        # dx/dθ_l and dx/dφ_l through the light, and ν also moves the variance: dG/dv = G a² / 2v²
+        # (lobe_loops.lobe_slopes spells the expressions out).
+        d_nu, d_th, d_ph = (np.empty(s.x.shape) for _ in range(3))
+        lobe_slopes(
+            s.design[off:].reshape(s.x.shape),
+            s.x,
+            s.ang,
+            s.var,
+            s.sin_t,
+            s.cos_t,
+            np.stack([w.dt for w in s.warps]),
+            s.cos_d,
+            s.sin_d,
+            s.sin_l,
+            s.cos_l,
+            dvar / (2.0 * s.var * s.var),
+            dnu_dz,
+            d_nu,
+            d_th,
+            d_ph,
+        )
+        return d_nu, d_th, d_ph
 
     def jacobian(self, z: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """The variable-projection Jacobian of the residual (columns ``which``, default all).
@@ -533,11 +546,8 @@ class _Model:
         d_nu, d_th, d_ph = self._slopes(z, s)
         # dA c, transposed: a ν's row is its block times its amplitudes, an angle's the sum over
         # filters of its light's rows times theirs (θ and φ interleaved, as in z)
-        c = s.coef[off:].reshape(nf, k, 1)
         dac = np.empty((z.size, n))
-        dac[:nf] = (d_nu * c).sum(axis=1)
-        dac[nf::2] = (d_th * c).sum(axis=0)
-        dac[nf + 1 :: 2] = (d_ph * c).sum(axis=0)
+        amplitude_weighted(d_nu, d_th, d_ph, s.coef[off:].reshape(nf, k), dac)
         # dAᵀ r, every design column (rows) against every parameter; only the free rows are used
         dat = np.zeros((m, z.size))
         rows = off + np.arange(nf * k).reshape(nf, k)
