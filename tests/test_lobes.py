@@ -233,3 +233,64 @@ def test_fused_loops_equal_the_numpy_expressions_bit_for_bit(nf, nk, n):
     assert np.array_equal(got[:nf], (d_nu * c).sum(axis=1))
     assert np.array_equal(got[nf::2], (d_th * c).sum(axis=0))
     assert np.array_equal(got[nf + 1 :: 2], (d_ph * c).sum(axis=0))
+
+
+def _nnls_reference(gram, rhs, free=None):
+    """The active set of _nnls_normal in numpy, with LAPACK's solves (its form before it was compiled)."""
+    n = gram.shape[0]
+    ridge = 1e-12 * max(float(np.trace(gram)) / max(n, 1), 1e-300)
+    free = np.ones(n, bool) if free is None else free.copy()
+    x = np.zeros(n)
+    limit = 1e-12 * max(float(np.abs(rhs).max()), 1e-300)
+    for _ in range(2 * n + 1):
+        x[:] = 0.0
+        idx = np.flatnonzero(free)
+        if idx.size == 0:
+            break
+        sub = gram[idx[:, None], idx]
+        sub.flat[:: idx.size + 1] += ridge
+        x[idx] = np.linalg.solve(sub, rhs[idx])
+        if np.all(x[idx] >= 0.0):
+            grad = rhs - gram @ x
+            back = (~free) & (grad > limit)
+            if not back.any():
+                break
+            free[np.argmax(np.where(back, grad, -np.inf))] = True
+            continue
+        free[idx[x[idx] < 0.0]] = False
+    return np.maximum(x, 0.0), ridge
+
+
+def test_compiled_nnls_is_the_numpy_active_set():
+    """The compiled active set takes the same steps as the numpy one: the same zeros, and values
+    within rounding (its small solves are its own elimination, not LAPACK's)."""
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        n = int(rng.integers(1, 12))
+        a = rng.random((200, n))
+        collinear = trial % 5 == 0 and n > 1
+        if collinear:
+            a[:, -1] = a[:, 0] * (1 + 1e-9)  # the split between the two is the ridge's: compare fits
+        b = a @ rng.normal(size=n) + 0.1 * rng.normal(size=200)
+        start = None if trial % 2 else rng.random(n) < 0.5
+        got, ridge = _nnls_normal(a.T @ a, a.T @ b, start)
+        want, want_ridge = _nnls_reference(a.T @ a, a.T @ b, start)
+        assert ridge == pytest.approx(want_ridge, rel=1e-14)
+        if collinear:
+            np.testing.assert_allclose(a @ got, a @ want, rtol=1e-6, atol=1e-9)
+            continue
+        assert np.array_equal(got > 0, want > 0), trial
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max(initial=1.0))
+
+
+def test_compiled_small_solve_matches_lapack_and_reports_a_singular_matrix():
+    from clmatcap.decompose.lobe_loops import _solve_in_place
+
+    rng = np.random.default_rng(3)
+    for n in range(1, 12):
+        a, b = rng.normal(size=(n, n)), rng.normal(size=n)
+        x = b.copy()
+        assert _solve_in_place(a.copy(), x)
+        np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-12)
+    assert not _solve_in_place(np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones(2))
+    assert not _solve_in_place(np.zeros((3, 3)), np.ones(3))

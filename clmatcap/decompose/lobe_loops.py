@@ -1,4 +1,4 @@
-"""The lobe fit's per-sample arithmetic as single loops (numba), bit for bit numpy's.
+"""The lobe fit's inner loops, compiled (numba): its per-sample arithmetic, bit for bit numpy's, and its NNLS.
 
 :class:`clmatcap.decompose.lobes._Model` evaluates its lobes and their slopes
 on (filter, light, sample) arrays of some 10⁴ values, hundreds of times per
@@ -15,6 +15,15 @@ is rounded as numpy rounds it, so the fit is the same, bit for bit.  The
 transcendental functions (arccos, exp, sin, cos) stay in numpy, whose SIMD
 versions are faster than scalar calls would be here; so do the reductions
 and matrix products, whose summation order is BLAS's.
+
+The fit also solves a non-negative least-squares problem of at most eleven
+unknowns at every evaluation (:func:`active_set_nnls`).  In numpy each step
+of its active set was a dozen calls on arrays of a few values, each costing
+more in overhead than in arithmetic.  Compiled, it is the same algorithm
+with its own Gaussian elimination for the small solves instead of LAPACK's,
+so its answers differ from numpy's in the last bits only (on the real set
+and the bench files: ν within 2·10⁻⁶, no fit's residual by more than 10⁻⁷;
+one ν along a valley where the residual does not depend on it moved).
 
 ``error_model="numpy"``: a division by zero gives an infinity, as in numpy,
 instead of raising.  ``cache=True`` keeps the compiled loops beside this
@@ -136,4 +145,108 @@ def amplitude_weighted(d_nu, d_th, d_ph, coef, out):
             out[nf + 2 * k + 1, i] = ph
 
 
-__all__ = ["amplitude_weighted", "lobe_cosines", "lobe_exponents", "lobe_slopes"]
+@_jit
+def _solve_in_place(a, b) -> bool:
+    """Solve a x = b by Gaussian elimination with partial pivoting, overwriting a and b (x in b).
+
+    False, with a and b left partly reduced, where a pivot is exactly 0 (a singular matrix, as
+    LAPACK's dgesv reports it).
+    """
+    n = a.shape[0]
+    for c in range(n):
+        p, best = c, abs(a[c, c])
+        for r in range(c + 1, n):
+            if abs(a[r, c]) > best:
+                p, best = r, abs(a[r, c])
+        if best == 0.0:
+            return False
+        if p != c:
+            for k in range(n):
+                a[c, k], a[p, k] = a[p, k], a[c, k]
+            b[c], b[p] = b[p], b[c]
+        for r in range(c + 1, n):
+            f = a[r, c] / a[c, c]
+            if f != 0.0:
+                for k in range(c + 1, n):
+                    a[r, k] -= f * a[c, k]
+                b[r] -= f * b[c]
+    for c in range(n - 1, -1, -1):
+        acc = b[c]
+        for k in range(c + 1, n):
+            acc -= a[c, k] * b[k]
+        b[c] = acc / a[c, c]
+    return True
+
+
+@_jit
+def _solve_free(gram, rhs, free, ridge, x) -> bool:
+    """x = the solution on the free columns (ridged), 0 elsewhere; False on a singular matrix."""
+    idx = np.flatnonzero(free)
+    k = idx.size
+    sub = np.empty((k, k))
+    y = np.empty(k)
+    for i in range(k):
+        y[i] = rhs[idx[i]]
+        for j in range(k):
+            sub[i, j] = gram[idx[i], idx[j]]
+        sub[i, i] += ridge
+    x[:] = 0.0
+    if not _solve_in_place(sub, y):
+        return False
+    for i in range(k):
+        x[idx[i]] = y[i]
+    return True
+
+
+@_jit
+def _most_wanted(gram, rhs, free, x, limit) -> int:
+    """The dropped column whose gradient rhs - gram x is largest and above ``limit``, or -1."""
+    n = gram.shape[0]
+    best, back = -np.inf, -1
+    for i in range(n):
+        if not free[i]:
+            grad = rhs[i]
+            for j in range(n):
+                grad -= gram[i, j] * x[j]
+            if grad > limit and grad > best:
+                best, back = grad, i
+    return back
+
+
+@_jit
+def active_set_nnls(gram, rhs, free, x):
+    """min |A x - b|, x ≥ 0, on its normal equations (gram = AᵀA, rhs = Aᵀb), into x.
+
+    The active set starts from ``free`` (bool, updated in place): solve for the free columns
+    (with a ridge of 10⁻¹² of the mean diagonal), drop those that come out negative, and when
+    none does, free the dropped column whose gradient most wants to grow (KKT), until none
+    does; at most 2n + 1 steps.  Returns (ridge, solved): solved is False where a solve met a
+    singular matrix.
+    """
+    n = gram.shape[0]
+    trace, top = 0.0, 0.0
+    for i in range(n):
+        trace += gram[i, i]
+        top = max(top, abs(rhs[i]))
+    ridge = 1e-12 * max(trace / max(n, 1), 1e-300)
+    limit = 1e-12 * max(top, 1e-300)
+    x[:] = 0.0
+    for _ in range(2 * n + 1):
+        if not free.any():
+            break
+        if not _solve_free(gram, rhs, free, ridge, x):
+            return ridge, False
+        negative = x < 0.0
+        if negative.any():
+            free &= ~negative
+            continue
+        back = _most_wanted(gram, rhs, free, x, limit)
+        if back < 0:
+            break
+        free[back] = True
+    for i in range(n):
+        x[i] = max(x[i], 0.0)
+    return ridge, True
+
+
+__all__ = ["active_set_nnls", "amplitude_weighted", "lobe_cosines", "lobe_exponents", "lobe_slopes"]

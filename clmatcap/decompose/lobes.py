@@ -85,7 +85,13 @@ import numpy as np
 from scipy import ndimage, optimize
 
 from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv, window_reduce
-from clmatcap.decompose.lobe_loops import amplitude_weighted, lobe_cosines, lobe_exponents, lobe_slopes
+from clmatcap.decompose.lobe_loops import (
+    active_set_nnls,
+    amplitude_weighted,
+    lobe_cosines,
+    lobe_exponents,
+    lobe_slopes,
+)
 
 log = logging.getLogger(__name__)
 
@@ -337,31 +343,18 @@ def _nnls_normal(
 
     ``free`` is the set of columns to start from (all by default): the fit's
     designs change little from one call to the next, and the last answer's
-    set usually is the answer, which the KKT test below confirms in one solve.
+    set usually is the answer, which the KKT test confirms in one solve
+    (:func:`clmatcap.decompose.lobe_loops.active_set_nnls`).
     """
     n = gram.shape[0]
-    ridge = 1e-12 * max(float(np.trace(gram)) / max(n, 1), 1e-300)
-    free = np.ones(n, bool) if free is None else free.copy()
-    x = np.zeros(n)
-    limit = 1e-12 * max(float(np.abs(rhs).max()), 1e-300)
-    for _ in range(2 * n + 1):
-        x[:] = 0.0
-        idx = np.flatnonzero(free)
-        if idx.size == 0:
-            break
-        sub = gram[idx[:, None], idx]
-        sub.flat[:: idx.size + 1] += ridge
-        x[idx] = np.linalg.solve(sub, rhs[idx])
-        if np.all(x[idx] >= 0.0):
-            # KKT: no dropped column would lower the cost if freed
-            grad = rhs - gram @ x
-            back = (~free) & (grad > limit)
-            if not back.any():
-                break
-            free[np.argmax(np.where(back, grad, -np.inf))] = True
-            continue
-        free[idx[x[idx] < 0.0]] = False
-    return np.maximum(x, 0.0), ridge
+    free = np.ones(n, bool) if free is None else np.array(free, dtype=bool)
+    x = np.empty(n)
+    ridge, solved = active_set_nnls(
+        np.ascontiguousarray(gram, dtype=np.float64), np.ascontiguousarray(rhs, dtype=np.float64), free, x
+    )
+    if not solved:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return x, ridge
 
 
 class _Point(NamedTuple):
