@@ -1,29 +1,26 @@
-"""The lobe fit's inner loops, compiled (numba): its per-sample arithmetic, bit for bit numpy's, and its NNLS.
+"""The lobe fit's inner loops, compiled (numba).
 
 :class:`clmatcap.decompose.lobes._Model` evaluates its lobes and their slopes
-on (filter, light, sample) arrays of some 10⁴ values, hundreds of times per
-fit.  Written as numpy expressions, each of the twenty-odd products and sums
-is a pass over all of them with a fresh temporary; at that size the passes
-cost more than the arithmetic.  Here each expression is one loop that reads
-its inputs once.
+on (filter, light, sample) arrays of some 10⁴ values, and solves a
+non-negative least-squares problem of at most eleven unknowns, hundreds of
+times per fit.  As numpy expressions each of the twenty-odd products and sums
+was a pass over all the values with a fresh temporary, and each step of the
+active set a dozen calls on arrays of a few values: at these sizes the passes
+and the calls cost more than the arithmetic.  Here each is one loop.
 
-Only the four basic operations, comparisons and the square root are done
-here, in the order of the numpy expressions they replace (recorded in each
-function's docstring, and checked in ``tests/test_lobes.py``), and numba
-contracts nothing into fused multiply-adds without ``fastmath``: each value
-is rounded as numpy rounds it, so the fit is the same, bit for bit.  The
-transcendental functions (arccos, exp, sin, cos) stay in numpy, whose SIMD
-versions are faster than scalar calls would be here; so do the reductions
-and matrix products, whose summation order is BLAS's.
+The per-sample arithmetic (:func:`lobe_cosines`, :func:`lobe_exponents`,
+:func:`lobe_slopes`, :func:`amplitude_weighted`) is bit for bit numpy's: only
+the four operations, comparisons and the square root, in the order of the
+numpy expressions they replace (each docstring records its expression, and
+``tests/test_lobes.py`` checks it with ``array_equal``), and numba contracts
+nothing into fused multiply-adds without ``fastmath``.  The transcendental
+functions (arccos, exp, sin, cos) and the Gram products (BLAS) stay in numpy.
 
-The fit also solves a non-negative least-squares problem of at most eleven
-unknowns at every evaluation (:func:`active_set_nnls`).  In numpy each step
-of its active set was a dozen calls on arrays of a few values, each costing
-more in overhead than in arithmetic.  Compiled, it is the same algorithm
-with its own Gaussian elimination for the small solves instead of LAPACK's,
-so its answers differ from numpy's in the last bits only (on the real set
-and the bench files: ν within 2·10⁻⁶, no fit's residual by more than 10⁻⁷;
-one ν along a valley where the residual does not depend on it moved).
+The active set (:func:`active_set_nnls`) takes the same steps as its numpy
+form did, with its own Gaussian elimination for the small solves instead of
+LAPACK's, so its answers differ in the last bits: over the real set and the
+bench files no fit's residual moved by more than 3·10⁻⁸ (relative), and one
+ν moved along a valley the residual does not see (the README says which).
 
 ``error_model="numpy"``: a division by zero gives an infinity, as in numpy,
 instead of raising.  ``cache=True`` keeps the compiled loops beside this
