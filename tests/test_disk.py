@@ -234,3 +234,25 @@ def test_flat_real_matcap_gives_the_inscribed_disk(real_matcaps):
     m = read_matcap(real_matcaps / "wf_mcap_shaded_skin_tan_v2_face_tone.png")
     assert m.disk == Disk.inscribed(128, 128)
     assert np.all(m.rgb == m.rgb[0, 0])  # one flat colour: a degenerate MatCap, but a valid one
+
+
+def test_ransac_scores_are_numpys_counts_at_the_band_edges_too():
+    """The compiled RANSAC count decides most points by their squared distance; points at the
+    band's edges (exactly r ± tolerance away, within rounding) go through hypot, as in numpy."""
+    from clmatcap.io.disk import _ransac_scores
+
+    rng = np.random.default_rng(4)
+    ux, uy = rng.normal(0, 5, 40), rng.normal(0, 5, 40)
+    r = rng.uniform(0.5, 200.0, 40)
+    r[:3] = [1.0, 1.5, 1.2]  # the band reaches the centre (r ≤ tolerance)
+    tolerance = 1.5
+    angles = rng.uniform(0, 2 * np.pi, 3000)
+    pick = rng.integers(0, 40, 3000)
+    offset = rng.choice([-tolerance, tolerance, 0.0, -2.0 * tolerance], 3000) + rng.normal(0, 1e-12, 3000)
+    offset[::7] = rng.uniform(-50, 50, offset[::7].size)
+    rad = np.maximum(r[pick] + offset, 0.0)
+    px, py = ux[pick] + rad * np.cos(angles), uy[pick] + rad * np.sin(angles)
+    got = np.empty(40, dtype=np.int64)
+    _ransac_scores(px, py, ux, uy, r, tolerance, got)
+    dist = np.hypot(px[None, :] - ux[:, None], py[None, :] - uy[:, None])
+    assert np.array_equal(got, (np.abs(dist - r[:, None]) < tolerance).sum(axis=1))
