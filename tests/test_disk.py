@@ -239,7 +239,7 @@ def test_flat_real_matcap_gives_the_inscribed_disk(real_matcaps):
 def test_ransac_scores_are_numpys_counts_at_the_band_edges_too():
     """The compiled RANSAC count decides most points by their squared distance; points at the
     band's edges (exactly r ± tolerance away, within rounding) go through hypot, as in numpy."""
-    from clmatcap.io.disk import _ransac_scores
+    from clmatcap.loops import ransac_scores
 
     rng = np.random.default_rng(4)
     ux, uy = rng.normal(0, 5, 40), rng.normal(0, 5, 40)
@@ -253,6 +253,6 @@ def test_ransac_scores_are_numpys_counts_at_the_band_edges_too():
     rad = np.maximum(r[pick] + offset, 0.0)
     px, py = ux[pick] + rad * np.cos(angles), uy[pick] + rad * np.sin(angles)
     got = np.empty(40, dtype=np.int64)
-    _ransac_scores(px, py, ux, uy, r, tolerance, got)
+    ransac_scores(px, py, ux, uy, r, tolerance, got)
     dist = np.hypot(px[None, :] - ux[:, None], py[None, :] - uy[:, None])
     assert np.array_equal(got, (np.abs(dist - r[:, None]) < tolerance).sum(axis=1))

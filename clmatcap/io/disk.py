@@ -62,10 +62,8 @@ fits, the outline test) serve only the one ordered rule above.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from scipy import ndimage
 
@@ -150,34 +148,6 @@ def _geometric_fit(x: np.ndarray, y: np.ndarray, cx: float, cy: float, r: float,
     return float(cx), float(cy), float(abs(r))
 
 
-@numba.njit(cache=True, nogil=True)
-def _ransac_scores(px, py, ux, uy, r, tolerance, scores):
-    """How many points lie within ``tolerance`` of each candidate circle: per circle k, the count
-    of |hypot(px - ux[k], py - uy[k]) - r[k]| < tolerance, as numpy computes it.
-
-    hypot costs about 14 ns; the squared distance decides all but the points within a margin of
-    the band's edges (10⁻⁶ of the radius, far beyond rounding), and those take hypot, as before.
-    """
-    for k in range(ux.size):
-        cx, cy, rk = ux[k], uy[k], r[k]
-        margin = 1e-6 * (rk + tolerance)
-        lo, hi = rk - tolerance, rk + tolerance
-        out_lo = (lo - margin) ** 2 if lo - margin > 0.0 else -1.0  # surely inside the band's hole
-        in_lo = (lo + margin) ** 2 if lo + margin > 0.0 else -1.0  # surely past its inner edge
-        in_hi, out_hi = (hi - margin) ** 2, (hi + margin) ** 2
-        count = 0
-        for i in range(px.size):
-            dx, dy = px[i] - cx, py[i] - cy
-            d2 = dx * dx + dy * dy
-            if d2 < out_lo or d2 > out_hi:
-                continue
-            if in_lo < d2 < in_hi:
-                count += 1
-            elif abs(math.hypot(dx, dy) - rk) < tolerance:
-                count += 1
-        scores[k] = count
-
-
 def fit_circle(
     x: np.ndarray,
     y: np.ndarray,
@@ -223,8 +193,10 @@ def fit_circle(
     if not ok.any():
         return None
     ux, uy, r = ux[ok], uy[ok], r[ok]
+    from clmatcap.loops import ransac_scores  # numba: imported where first needed
+
     scores = np.empty(ux.size, dtype=np.int64)
-    _ransac_scores(
+    ransac_scores(
         np.ascontiguousarray(ps[:, 0]), np.ascontiguousarray(ps[:, 1]), ux, uy, r, tolerance, scores
     )
     best = int(np.argmax(scores))
