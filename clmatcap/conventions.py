@@ -237,23 +237,6 @@ def rotation_matrix(axis, degrees: float) -> np.ndarray:
     return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * (k @ k)
 
 
-def _flat_rows(image: np.ndarray, *, in_place: bool = True) -> tuple[np.ndarray, int]:
-    """A 1D view of an image's pixels (pixel (j, i) at j * pitch + i), and the pitch.
-
-    A window of a wider array (a half of a dual paraboloid map) is viewed in
-    place, with the wider array's row length as the pitch: reshaping it would
-    copy the whole window (14 ms at 800², 0.4 s at 4096²) to read a few taps.
-    Without ``in_place``, or for other layouts, the pixels are copied and the pitch is the width.
-    """
-    h, w = image.shape[:2]
-    rows, cols = image.strides[:2]
-    if not in_place or image.flags.c_contiguous or h < 2 or cols <= 0 or rows <= 0 or rows % cols:
-        return np.ascontiguousarray(image).reshape((h * w,) + image.shape[2:]), w
-    pitch = rows // cols
-    shape = ((h - 1) * pitch + w,) + image.shape[2:]
-    return np.lib.stride_tricks.as_strided(image, shape, (cols,) + image.strides[2:], writeable=False), pitch
-
-
 def bilinear(
     image: np.ndarray, x, y, *, outside: str = "clamp", usable: np.ndarray | None = None
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
@@ -281,45 +264,27 @@ def bilinear(
     """
     if outside not in ("clamp", "zero"):
         raise ValueError(f"outside must be 'clamp' or 'zero', not {outside!r}")
+    from clmatcap.loops import bilinear_taps  # numba: imported where first needed
+
     image = np.asarray(image)
-    h, w = image.shape[:2]
+    if image.dtype not in (np.float32, np.float64):
+        image = image.astype(np.float64)
     fx = np.asarray(x, dtype=np.float64) - 0.5
     fy = np.asarray(y, dtype=np.float64) - 0.5
     fx, fy = np.broadcast_arrays(fx, fy)
-    x0, y0 = np.floor(fx), np.floor(fy)
-    ax, ay = fx - x0, fy - y0
-    i0, j0 = x0.astype(np.int64), y0.astype(np.int64)
-    extra = (None,) * (image.ndim - 2)
-    total = np.zeros(fx.shape + image.shape[2:])
-    weight = np.zeros(fx.shape)
-    # Per axis once: the clamped index of each tap and whether it is inside; the image and the
-    # mask are read by flat index (a 1D take is several times cheaper than a 2D fancy index).
-    # A usable mask has rows of w pixels: the image is then read with the same pitch.
-    flat_image, pitch = _flat_rows(image, in_place=usable is None)
-    flat_usable = None if usable is None else np.asarray(usable).reshape(-1)
-    cols = [(np.clip(i0 + d, 0, w - 1), (i0 + d >= 0) & (i0 + d < w)) for d in (0, 1)]
-    rows = [(np.clip(j0 + d, 0, h - 1) * pitch, (j0 + d >= 0) & (j0 + d < h)) for d in (0, 1)]
-    for di, dj, wt in (
-        (0, 0, (1 - ax) * (1 - ay)),
-        (1, 0, ax * (1 - ay)),
-        (0, 1, (1 - ax) * ay),
-        (1, 1, ax * ay),
-    ):
-        (ic, inside_i), (jw, inside_j) = cols[di], rows[dj]
-        flat = jw + ic
-        if outside == "clamp" and usable is None:
-            tap = wt
-        else:
-            keep = inside_i & inside_j
-            if flat_usable is not None:
-                keep &= flat_usable[flat]
-            tap = np.where(keep, wt, 0.0)
-        total += tap[(...,) + extra] * flat_image[flat]
-        weight += tap
+    shape, channels = fx.shape, image.shape[2:]
+    # Any strides: a half of a dual paraboloid map is read in place, with its parent's row pitch.
+    planes = image.reshape(image.shape[:2] + (-1,)) if image.ndim != 3 else image
+    mask = np.ones((1, 1), bool) if usable is None else np.asarray(usable, dtype=bool)
+    total = np.empty((fx.size, planes.shape[2]))
+    weight = np.empty(fx.size)
+    bilinear_taps(planes, fx.ravel(), fy.ravel(), outside == "clamp", mask, usable is not None, total, weight)
+    total = total.reshape(shape + channels)
     if usable is None:
         return total
+    weight = weight.reshape(shape)
     valid = weight > 0.0
-    total /= np.where(valid, weight, 1.0)[(...,) + extra]
+    total /= np.where(valid, weight, 1.0)[(...,) + (None,) * len(channels)]
     return total, valid
 
 

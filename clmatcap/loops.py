@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -42,4 +43,42 @@ def ransac_scores(px, py, ux, uy, r, tolerance, scores):
         scores[k] = count
 
 
-__all__ = ["ransac_scores"]
+@_jit
+def bilinear_taps(image, fx, fy, clamp, usable, use_mask, total, weight):
+    """The four taps of :func:`clmatcap.conventions.bilinear` at each sample, summed.
+
+    image (H, W, C) of any strides, fx and fy (N,) the coordinates less half a pixel, usable
+    (H, W) bool read only with ``use_mask``; into total (N, C) and weight (N,).  As the numpy
+    form: taps (0, 0), (1, 0), (0, 1), (1, 1) with weights (1 - ax)(1 - ay), ax (1 - ay),
+    (1 - ax) ay and ax ay, their indices clamped to the image; a tap off the image (unless
+    ``clamp`` without a mask) or on an unusable pixel weighs 0, and still multiplies its
+    clamped pixel (0 times an infinity is NaN there too); sums in tap order from 0.
+    """
+    h, w, nc = image.shape
+    for k in range(fx.size):
+        x0, y0 = np.floor(fx[k]), np.floor(fy[k])
+        ax, ay = fx[k] - x0, fy[k] - y0
+        i0, j0 = int(x0), int(y0)
+        wsum = 0.0
+        for c in range(nc):
+            total[k, c] = 0.0
+        for tap in range(4):
+            di, dj = tap & 1, tap >> 1
+            wx = ax if di else 1 - ax
+            wy = ay if dj else 1 - ay
+            wt = wx * wy
+            i, j = i0 + di, j0 + dj
+            ic, jc = min(max(i, 0), w - 1), min(max(j, 0), h - 1)
+            if use_mask or not clamp:
+                keep = 0 <= i < w and 0 <= j < h
+                if use_mask:
+                    keep = keep and usable[jc, ic]
+                if not keep:
+                    wt = 0.0
+            for c in range(nc):
+                total[k, c] += wt * image[jc, ic, c]
+            wsum += wt
+        weight[k] = wsum
+
+
+__all__ = ["bilinear_taps", "ransac_scores"]

@@ -148,27 +148,61 @@ def test_bilinear_matches_scipy(outside, mode):
     np.testing.assert_allclose(got, want, atol=1e-12)
 
 
-def test_bilinear_of_a_window_reads_it_in_place_and_equals_its_copy():
-    # Halves of a paraboloid map, a channel slice, a column step and a flipped view: the window
-    # views are read with their parent's row pitch (no copy), the others are copied; all sample
-    # exactly as their contiguous copies do, edges and usable taps included.
+def _bilinear_reference(image, x, y, *, outside="clamp", usable=None):
+    """conventions.bilinear as numpy passes over the four taps (its form before it was compiled)."""
+    image = np.ascontiguousarray(image)
+    h, w = image.shape[:2]
+    fx, fy = np.broadcast_arrays(np.asarray(x, dtype=np.float64) - 0.5, np.asarray(y, dtype=np.float64) - 0.5)
+    x0, y0 = np.floor(fx), np.floor(fy)
+    ax, ay = fx - x0, fy - y0
+    i0, j0 = x0.astype(np.int64), y0.astype(np.int64)
+    extra = (None,) * (image.ndim - 2)
+    total, weight = np.zeros(fx.shape + image.shape[2:]), np.zeros(fx.shape)
+    for di, dj, wt in (
+        (0, 0, (1 - ax) * (1 - ay)),
+        (1, 0, ax * (1 - ay)),
+        (0, 1, (1 - ax) * ay),
+        (1, 1, ax * ay),
+    ):
+        i, j = i0 + di, j0 + dj
+        ic, jc = np.clip(i, 0, w - 1), np.clip(j, 0, h - 1)
+        tap = wt
+        if outside == "zero" or usable is not None:
+            keep = (i >= 0) & (i < w) & (j >= 0) & (j < h)
+            if usable is not None:
+                keep &= usable[jc, ic]
+            tap = np.where(keep, wt, 0.0)
+        total += tap[(...,) + extra] * image[jc, ic]
+        weight += tap
+    if usable is None:
+        return total
+    valid = weight > 0.0
+    total /= np.where(valid, weight, 1.0)[(...,) + extra]
+    return total, valid
+
+
+def test_bilinear_is_its_numpy_form_bit_for_bit():
+    """The compiled sampler against its numpy form: 2-D and 3-D images, float32 and float64, the
+    halves of a map, channel slices, column steps and flipped views (read in place, whatever
+    their strides), both edge modes, usable masks, and an infinity next to zero-weight taps."""
     rng = np.random.default_rng(6)
     parent = rng.random((9, 26, 4))
-    x, y = rng.uniform(-2, 15, 300), rng.uniform(-2, 11, 300)
+    x, y = rng.uniform(-2, 15, (20, 15)), rng.uniform(-2, 11, (20, 15))
+    x[0, :5] = [0.5, 13.5, 12.5, -0.5, 6.0]  # exactly on texel centres and edges
     usable = rng.random((9, 13)) > 0.2
-    for view in (parent[:, 13:, :3], parent[:, :13, 1], parent[:, ::2], parent[::-1, 3:16]):
+    hot = parent[:, 13:, :3].copy()
+    hot[4, 12] = np.inf
+    views = (parent[:, 13:, :3], parent[:, :13, 1], parent[:, ::2], parent[::-1, 3:16], hot)
+    for view in views + tuple(v.astype(np.float32) for v in views):
         for kwargs in ({}, {"outside": "zero"}):
-            np.testing.assert_array_equal(
-                conventions.bilinear(view, x, y, **kwargs),
-                conventions.bilinear(np.ascontiguousarray(view), x, y, **kwargs),
-            )
-        for got, want in zip(
-            conventions.bilinear(view, x, y, usable=usable),
-            conventions.bilinear(np.ascontiguousarray(view), x, y, usable=usable),
-        ):
-            np.testing.assert_array_equal(got, want)
-    flat, pitch = conventions._flat_rows(parent[:, 13:, :3])
-    assert pitch == 26 and np.shares_memory(flat, parent)
+            with np.errstate(invalid="ignore"):
+                want = _bilinear_reference(view, x, y, **kwargs)
+            np.testing.assert_array_equal(conventions.bilinear(view, x, y, **kwargs), want)
+        with np.errstate(invalid="ignore"):
+            want = _bilinear_reference(view, x, y, usable=usable)
+        for got, expected in zip(conventions.bilinear(view, x, y, usable=usable), want):
+            np.testing.assert_array_equal(got, expected)
+    assert conventions.bilinear(parent[:, :13, 0], 3.0, 4.0).shape == ()
 
 
 def test_bilinear_usable_renormalises_over_usable_taps():
