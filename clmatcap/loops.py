@@ -7,15 +7,29 @@ Imported where first needed, so that commands which never reach these stages
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+log = logging.getLogger(__name__)
 
 
-@_jit
+def compiled(fn):
+    """``numba.njit`` as clmatcap's loops use it: no GIL, numpy's division by zero (an infinity,
+    not an exception), and the machine code cached beside the source (or in ``$NUMBA_CACHE_DIR``)
+    so that only a first run compiles it.  Where no cache folder is writable (a read-only install
+    run by a user without a home), each process compiles its loops again instead of failing.
+    """
+    try:
+        return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
+        log.debug("%s: %s; compiling it in each process", fn.__qualname__, exc)
+        return numba.njit(nogil=True, error_model="numpy")(fn)
+
+
+@compiled
 def ransac_scores(px, py, ux, uy, r, tolerance, scores):
     """How many points lie within ``tolerance`` of each candidate circle: per circle k, the count
     of |hypot(px - ux[k], py - uy[k]) - r[k]| < tolerance, as numpy computes it.
@@ -43,7 +57,7 @@ def ransac_scores(px, py, ux, uy, r, tolerance, scores):
         scores[k] = count
 
 
-@_jit
+@compiled
 def bilinear_taps(image, fx, fy, clamp, usable, use_mask, total, weight):
     """The four taps of :func:`clmatcap.conventions.bilinear` at each sample, summed.
 
@@ -81,4 +95,4 @@ def bilinear_taps(image, fx, fy, clamp, usable, use_mask, total, weight):
         weight[k] = wsum
 
 
-__all__ = ["bilinear_taps", "ransac_scores"]
+__all__ = ["bilinear_taps", "compiled", "ransac_scores"]

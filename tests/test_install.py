@@ -71,3 +71,29 @@ def test_non_editable_install_ships_kernels_and_schemas():
     ]
     missing += [name for name in repo_package_data() if name not in files]
     assert not missing, f"the wheel lacks {missing}"
+
+
+def test_loops_compile_without_a_writable_cache(monkeypatch):
+    """A read-only install run by a user without a home has no folder for numba's cache: the loops
+    are compiled in each process instead of failing at import."""
+    import numba
+    import numpy as np
+
+    from clmatcap import loops
+
+    real = numba.njit
+
+    def no_cache_folder(*args, cache=False, **kwargs):
+        if cache:
+            raise RuntimeError("cannot cache function 'f': no locator available for file 'x.py'")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(numba, "njit", no_cache_folder)
+
+    def double(a, out):
+        for i in range(a.size):
+            out[i] = 2.0 * a[i]
+
+    out = np.empty(3)
+    loops.compiled(double)(np.arange(3.0), out)
+    assert out.tolist() == [0.0, 2.0, 4.0]

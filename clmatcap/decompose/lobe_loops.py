@@ -22,21 +22,19 @@ LAPACK's, so its answers differ in the last bits: over the real set and the
 bench files no fit's residual moved by more than 3·10⁻⁸ (relative), and one
 ν moved along a valley the residual does not see (the README says which).
 
-``error_model="numpy"``: a division by zero gives an infinity, as in numpy,
-instead of raising.  ``cache=True`` keeps the compiled loops beside this
-file (or in numba's cache folder), so only a first run compiles them
-(about a second).
+They are compiled as :func:`clmatcap.loops.compiled` says: a division by
+zero gives an infinity, as in numpy, and the machine code is cached, so only
+a first run compiles them (about a second).
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+from clmatcap.loops import compiled
 
 
-@_jit
+@compiled
 def lobe_cosines(sin_t, cos_t, cos_d, sin_l, cos_l, out):
     """The cosine of the angle between each warped sample and each light, clipped to [-1, 1].
 
@@ -58,7 +56,7 @@ def lobe_cosines(sin_t, cos_t, cos_d, sin_l, cos_l, out):
                 out[f, k, i] = v
 
 
-@_jit
+@compiled
 def lobe_exponents(ang, scale, out):
     """``out[f, k, n] = (ang[f, k, n] * ang[f, k, n]) * scale[f]``: the exponent of each lobe,
     for scale = -1 / (2 var) per filter (F,)."""
@@ -71,7 +69,7 @@ def lobe_exponents(ang, scale, out):
                 out[f, k, i] = (a * a) * s
 
 
-@_jit
+@compiled
 def lobe_slopes(
     g, x, ang, var, sin_t, cos_t, dt, cos_d, sin_d, sin_l, cos_l, var_term, dnu_dz, d_nu, d_th, d_ph
 ):
@@ -112,7 +110,7 @@ def lobe_slopes(
                 d_ph[f, k, i] = scale * dx_ph
 
 
-@_jit
+@compiled
 def amplitude_weighted(d_nu, d_th, d_ph, coef, out):
     """The slopes of the model (dA c, transposed): each lobe's slopes times its amplitude, summed.
 
@@ -142,7 +140,7 @@ def amplitude_weighted(d_nu, d_th, d_ph, coef, out):
             out[nf + 2 * k + 1, i] = ph
 
 
-@_jit
+@compiled
 def _solve_in_place(a, b) -> bool:
     """Solve a x = b by Gaussian elimination with partial pivoting, overwriting a and b (x in b).
 
@@ -175,7 +173,7 @@ def _solve_in_place(a, b) -> bool:
     return True
 
 
-@_jit
+@compiled
 def _solve_free(gram, rhs, free, ridge, x) -> bool:
     """x = the solution on the free columns (ridged), 0 elsewhere; False on a singular matrix."""
     idx = np.flatnonzero(free)
@@ -195,7 +193,7 @@ def _solve_free(gram, rhs, free, ridge, x) -> bool:
     return True
 
 
-@_jit
+@compiled
 def _most_wanted(gram, rhs, free, x, limit) -> int:
     """The dropped column whose gradient rhs - gram x is largest and above ``limit``, or -1."""
     n = gram.shape[0]
@@ -210,7 +208,7 @@ def _most_wanted(gram, rhs, free, x, limit) -> int:
     return back
 
 
-@_jit
+@compiled
 def active_set_nnls(gram, rhs, free, x):
     """min |A x - b|, x ≥ 0, on its normal equations (gram = AᵀA, rhs = Aᵀb), into x.
 
