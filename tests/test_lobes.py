@@ -294,3 +294,22 @@ def test_compiled_small_solve_matches_lapack_and_reports_a_singular_matrix():
         np.testing.assert_allclose(x, np.linalg.solve(a, b), rtol=1e-9, atol=1e-12)
     assert not _solve_in_place(np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones(2))
     assert not _solve_in_place(np.zeros((3, 3)), np.ones(3))
+
+
+def test_peaks_found_beforehand_give_the_same_fit():
+    """The pipeline looks for the seed peaks on a side thread while the signatures run: handing
+    them to the fit changes nothing, and they need the noise level (the fit's own pixels)."""
+    from clmatcap.decompose.lobes import seed_peaks
+
+    scene = Scene("t", TWO, (0.5, 0.5, 0.5), 0.6, (0.4, 0.4, 0.4), 0.02)
+    parts = render_scene(scene, 96)
+    disk = parts["disk"]
+    lum, high, low = (luminance(parts[k]) for k in ("image", "high", "low"))
+    trusted = disk_mask(disk)
+    kwargs = dict(trusted=trusted, seeds_high=high, seeds_low=low, noise=1e-4)
+    plain = fit_lobes(lum, disk, **kwargs)
+    given = fit_lobes(lum, disk, peaks=seed_peaks(lum, disk, trusted & disk_mask(disk), high, low), **kwargs)
+    assert plain.nu == given.nu and plain.residual == given.residual
+    assert np.array_equal(plain.lights, given.lights)
+    with pytest.raises(ValueError, match="noise"):
+        fit_lobes(lum, disk, trusted=trusted, seeds_high=high, seeds_low=low, peaks=[])

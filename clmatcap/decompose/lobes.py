@@ -733,19 +733,26 @@ def _stride(mask: np.ndarray, disk: Disk, sharpest: float) -> int:
     return max(stride_cap, min(stride_density, stride_detail))
 
 
-def _starting_lights(lum, disk: Disk, mask, seeds_high, seeds_low, nu_high_start: float) -> np.ndarray:
-    """Light angles (θ, φ pairs) at the peaks of the seeds, warped with µ of the starting ν."""
-    mu_h0 = mu_of_nu(nu_high_start)
-    starts: list[tuple[float, float]] = []
-    # Highlights place lights best; a weak, broad highlight may be gone from
-    # the high-frequency image, so the data's own peaks come next.
-    seeds = ((seeds_high, mu_h0, MAX_LIGHTS), (lum, mu_h0, MAX_LIGHTS), (seeds_low, mu_of_nu(0.6), 1))
+def seed_peaks(lum, disk: Disk, mask, seeds_high, seeds_low) -> list[tuple[bool, list[tuple[int, int]]]]:
+    """The pixels whose normals seed the fit's lights, and whether each set is warped as a
+    highlight: the peaks of the high-frequency image, then of the data itself (a weak, broad
+    highlight may be gone from the high-frequency image), then the brightest of the
+    low-frequency image, all smoothed over ``mask``.  They do not depend on the starting ν, so
+    a caller may look for them while it measures that (:func:`fit_lobes`, ``peaks``).
+    """
     support = _peak_support(mask)
-    for seed, mu0, count in seeds:
-        if seed is None:
-            continue
-        for r, c in _peaks(seed, disk, support, count):
-            th, ph = _warp_one(_pixel_normal(disk, r, c), mu0)
+    seeds = ((seeds_high, True, MAX_LIGHTS), (lum, True, MAX_LIGHTS), (seeds_low, False, 1))
+    return [(high, _peaks(seed, disk, support, count)) for seed, high, count in seeds if seed is not None]
+
+
+def _starting_lights(disk: Disk, peaks, nu_high_start: float) -> np.ndarray:
+    """Light angles (θ, φ pairs) at the :func:`seed_peaks`, warped with µ of the starting ν (of
+    0.6 for the low image's), each well apart from those before it."""
+    mu_high, mu_low = mu_of_nu(nu_high_start), mu_of_nu(0.6)
+    starts: list[tuple[float, float]] = []
+    for high, pixels in peaks:
+        for r, c in pixels:
+            th, ph = _warp_one(_pixel_normal(disk, r, c), mu_high if high else mu_low)
             if all(math.hypot(th - a, (ph - b) * math.sin(th)) > 0.15 for a, b in starts):
                 starts.append((th, ph))
     return np.array([a for pair in starts[: MAX_LIGHTS + 1] for a in pair])
@@ -796,6 +803,7 @@ def fit_lobes(
     filters: tuple[str, ...] = ("low", "high"),
     nu_high_start: float = 0.01,
     noise: float | None = None,
+    peaks=None,
 ) -> LobeFit | None:
     """Fit ν of one or two filters, with shared lights, to a MatCap's luminance.
 
@@ -809,11 +817,16 @@ def fit_lobes(
     filters : which filters the model holds: ("low", "high"), ("low",) or ("high",).
     nu_high_start : starting ν of the high filter (sets the sampling density).
     noise : the data's noise level (default: measured).
+    peaks : ``seed_peaks(lum, disk, trusted & disk_mask(disk), seeds_high, seeds_low)``, when the
+        caller has them already; only with ``noise`` given (else the fit leaves its outliers
+        out first, and looks for the peaks on what remains).
 
     Returns
     -------
     LobeFit, or None when there is nothing to fit (no trusted pixel or no light).
     """
+    if peaks is not None and noise is None:
+        raise ValueError("fit_lobes: peaks found beforehand need the noise level given too")
     mask = trusted & disk_mask(disk)
     if mask.sum() < 32:
         return None
@@ -827,7 +840,9 @@ def fit_lobes(
     normals, data = trusted_samples(lum, disk, mask, stride=stride)
     if data.size < 32 or not np.any(data > 0):
         return None
-    angles0 = _starting_lights(lum, disk, mask, seeds_high, seeds_low, nu_high_start)
+    if peaks is None:
+        peaks = seed_peaks(lum, disk, mask, seeds_high, seeds_low)
+    angles0 = _starting_lights(disk, peaks, nu_high_start)
     if angles0.size == 0:
         return None
     theta, phi = _theta_phi(normals)

@@ -47,6 +47,7 @@ from clmatcap.decompose.lobes import (
     fit_lobes,
     noise_sigma,
     outlier_mask,
+    seed_peaks,
 )
 from clmatcap.decompose.paraboloid import unwarp_to_paraboloid
 from clmatcap.decompose.quality import (
@@ -297,11 +298,18 @@ def _base_color(
 
 
 def _fit_component_lobes(
-    lum: np.ndarray, disk: Disk, trust: Trust, seeds: dict, origin: str, nu_high_start: float
+    lum: np.ndarray,
+    disk: Disk,
+    trust: Trust,
+    seeds: dict,
+    origin: str,
+    nu_high_start: float,
+    peaks=None,
 ) -> dict[str, LobeFit]:
     """The forward-model fit (:mod:`clmatcap.decompose.lobes`) that gives each component's ν, {name: fit}.
 
-    ``seeds`` holds each component's luminance.
+    ``seeds`` holds each component's luminance; ``peaks`` their :func:`_seed_peaks`, when found
+    already (the opening's components only).
     """
     if origin == "opening":
         fit = fit_lobes(
@@ -312,6 +320,7 @@ def _fit_component_lobes(
             seeds_low=seeds["low"],
             nu_high_start=nu_high_start,
             noise=trust.noise,
+            peaks=peaks,
         )
         return {} if fit is None else {"low": fit, "high": fit}
     # The artist's layers are separate filters of the same lights: each is
@@ -330,6 +339,11 @@ def _fit_component_lobes(
         if fit is not None:
             fits[name] = fit
     return fits
+
+
+def _seed_peaks(lum: np.ndarray, disk: Disk, trusted: np.ndarray, high: np.ndarray, low: np.ndarray):
+    """:func:`clmatcap.decompose.lobes.seed_peaks` on the pixels the opening's fit reads."""
+    return seed_peaks(lum, disk, trusted & disk_mask(disk), high, low)
 
 
 def _model_estimate(name: str, fit: LobeFit, color, verdict: Verdict) -> ComponentEstimate:
@@ -422,13 +436,24 @@ def estimate_filters(
                 est = None
         if est is None and color != (0.0, 0.0, 0.0):
             if fits is None:
-                start_est = automatic_signatures()
-                nu_high_start = (
-                    NU_HIGH_START_UNMEASURED
-                    if any(w in UNMEASURED_SIGNATURES for w in start_est.warnings)
-                    else float(np.clip(start_est.nu, 1e-3, 0.2))
-                )
-                fits = _fit_component_lobes(lum, disk, trust, lums, origin, nu_high_start)
+                # The opening's fit seeds its lights at peaks that do not depend on the starting
+                # ν: a side thread finds them while the signatures measure it (numpy and scipy
+                # release the GIL); big images find them after, which bounds the memory.
+                opening = origin == "opening"
+                beside = opening and 2 * disk.width * disk.height <= SERIAL_MAP_TEXELS
+                with ThreadPoolExecutor(max_workers=1) if beside else nullcontext() as side:
+                    peaks = (
+                        _beside(side, _seed_peaks, lum, disk, trust.trusted, lums["high"], lums["low"])
+                        if opening
+                        else lambda: None
+                    )
+                    start_est = automatic_signatures()
+                    nu_high_start = (
+                        NU_HIGH_START_UNMEASURED
+                        if any(w in UNMEASURED_SIGNATURES for w in start_est.warnings)
+                        else float(np.clip(start_est.nu, 1e-3, 0.2))
+                    )
+                    fits = _fit_component_lobes(lum, disk, trust, lums, origin, nu_high_start, peaks())
             if name in fits:
                 fitted[name] = fits[name]
                 est = _model_estimate(name, fits[name], color, verdict)
