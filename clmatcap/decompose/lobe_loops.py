@@ -24,7 +24,7 @@ bench files no fit's residual moved by more than 3·10⁻⁸ (relative), and one
 
 They are compiled as :func:`clmatcap.loops.compiled` says: a division by
 zero gives an infinity, as in numpy, and the machine code is cached, so only
-a first run compiles them (about a second).
+a first run compiles them (a few seconds, with the host stages' loops).
 """
 
 from __future__ import annotations
