@@ -56,8 +56,9 @@ Fit
 
     One module for the model, its Jacobian and the search (about 780
     lines): they are read together.  The per-sample arithmetic of the lobes
-    and their slopes runs as single loops (:mod:`clmatcap.decompose.lobe_loops`,
-    numba), bit for bit the numpy expressions they replace.
+    and their slopes, and the NNLS active set, run as compiled loops
+    (:mod:`clmatcap.decompose.lobe_loops`, numba): the arithmetic bit for bit
+    the numpy expressions it replaces, the NNLS to its last bits.
 
 Samples
     Disk pixels, taken on a grid thinned so that about ``SAMPLES_TARGET``
