@@ -129,7 +129,8 @@ def unwarp(omega: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
 
 def mu_of_nu(nu: float) -> float:
     """Slope as a function of filter variance, µ(ν) = 1 - 0.3ν - 1.1ν², clamped to [0, 1]."""
-    return float(np.clip(1.0 - 0.3 * nu - 1.1 * nu * nu, 0.0, 1.0))
+    nu = float(nu)  # Python floats: the fit asks for µ of one ν a few hundred times, np.clip costs 8 µs
+    return min(max(1.0 - 0.3 * nu - 1.1 * nu * nu, 0.0), 1.0)
 
 
 def half_texel_directions(i, j, size: int, *, back) -> np.ndarray:

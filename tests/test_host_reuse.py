@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -272,23 +273,120 @@ def test_window_reduce_is_scipys_filter(shape, size):
         conventions.window_reduce(c, np.add, 4)
 
 
-@pytest.mark.parametrize("reach", [2, 5, 46])
-def test_the_roi_finders_one_sided_extremes_are_the_two_windows(reach):
-    """rois._one_sided filters once for both sides of the reach, and the two-sided extremes are one
-    centred window: the same values as the four one-sided windows the rule names."""
+def _roi_features_numpy(p, keep, pix_theta, step, reach, contrast, x, y):
+    """The ROI finder's peaks and edges as numpy found them before they were compiled, sorted by
+    s² (Python's stable sort): [(s², x, y, kind)]."""
     from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+    def one_sided(filt, a):  # filt over [n - reach, n] and over [n, n + reach]
+        size = reach + 1
+        left = filt(a, size, axis=1, origin=reach - size // 2, mode="nearest")
+        return left, filt(a, size, axis=1, origin=-(size // 2), mode="nearest")
+
+    def shifted(a, k):  # a[:, n + k], the nearest valid end value beyond the line's ends
+        out = a[:, np.clip(np.arange(a.shape[1]) + k, 0, a.shape[1] - 1)]
+        return np.where(np.isfinite(out), out, a)
+
+    valid = np.isfinite(p)
+    left_min, right_min = one_sided(minimum_filter1d, np.where(valid, p, np.inf))
+    left_max, right_max = one_sided(maximum_filter1d, np.where(valid, p, -np.inf))
+    pix_theta, keep = pix_theta[None, 1:-1], keep[:, 1:-1]
+    pl, pc, pr = p[:, :-2], p[:, 1:-1], p[:, 2:]
+    cands = []
+    with np.errstate(invalid="ignore", divide="ignore"):
+        is_peak = (pc >= pl) & (pc > pr)
+        prom = pc - np.maximum(left_min[:, 1:-1], right_min[:, 1:-1])
+        curv = (pl - 2.0 * pc + pr) / (step * step)
+        w2 = prom / -curv
+        good = is_peak & keep & (prom >= contrast) & (curv < 0) & (w2 >= (1.5 * pix_theta) ** 2)
+        for li, ni in zip(*np.nonzero(good & np.isfinite(w2))):
+            cands.append((float(w2[li, ni]), float(x[li, ni + 1]), float(y[li, ni + 1]), "peak"))
+        d = (pr - pl) / (2.0 * step)
+        ad = np.abs(d)
+        nan = np.full((ad.shape[0], 1), np.nan)
+        is_edge = (ad >= np.concatenate([nan, ad[:, :-1]], axis=1)) & (
+            ad > np.concatenate([ad[:, 1:], nan], axis=1)
+        )
+        rise = np.where(d > 0, right_max[:, 1:-1] - left_min[:, 1:-1], left_max[:, 1:-1] - right_min[:, 1:-1])
+        far = shifted(p, reach)[:, 1:-1] - shifted(p, -reach)[:, 1:-1]
+        dfull = np.full(p.shape, np.nan)
+        dfull[:, 1:-1] = d
+        d_lo = minimum_filter1d(
+            np.where(np.isfinite(dfull), dfull, np.inf), 2 * reach + 1, axis=1, mode="nearest"
+        )
+        d_hi = maximum_filter1d(
+            np.where(np.isfinite(dfull), dfull, -np.inf), 2 * reach + 1, axis=1, mode="nearest"
+        )
+        opposite = np.where(d > 0, -d_lo[:, 1:-1], d_hi[:, 1:-1])
+        step_kept = (np.where(d > 0, far, -far) >= 0.5 * rise) & (opposite <= 0.25 * ad)
+        w_e = rise / (math.sqrt(2.0 * math.pi) * ad)
+        good = is_edge & keep & (rise >= contrast) & step_kept & np.isfinite(w_e) & (w_e >= 1.5 * pix_theta)
+        for li, ni in zip(*np.nonzero(good)):
+            cands.append((float(w_e[li, ni] ** 2), float(x[li, ni + 1]), float(y[li, ni + 1]), "edge"))
+    cands.sort(key=lambda c: c[0])
+    return cands
+
+
+def _profiles(seed: int, lines: int = 40, n: int = 161):
+    """Smoothed-looking profiles with blobs, steps, noise, flat stretches and NaN ends."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(-1.5, 1.5, n)
+    p = np.zeros((lines, n))
+    for line in range(lines):
+        for _ in range(rng.integers(1, 5)):
+            c, s, a = rng.uniform(-1.4, 1.4), rng.uniform(0.02, 0.3), rng.uniform(-1, 1)
+            p[line] += a * (
+                np.exp(-0.5 * ((t - c) / s) ** 2) if rng.uniform() < 0.5 else np.tanh((t - c) / s)
+            )
+        p[line] += rng.normal(scale=rng.choice([0.0, 1e-3, 3e-2]), size=n)
+        if rng.uniform() < 0.3:
+            p[line, rng.integers(20, n - 20) :] = p[line, 20]  # a flat stretch: ties in the windows
+        if rng.uniform() < 0.4:
+            p[line] = np.round(p[line] * 50.0) / 50.0  # coarse steps: equal values and slopes side by side
+        cut = rng.integers(0, 12)
+        if cut:
+            p[line, :cut] = p[line, -cut:] = np.nan
+    keep = np.isfinite(p) & (rng.uniform(size=p.shape) < 0.95)
+    x, y = rng.uniform(0, 300, size=p.shape), rng.uniform(0, 300, size=p.shape)
+    pix_theta = rng.uniform(0.001, 0.02, size=n)
+    return p, keep, pix_theta, float(t[1] - t[0]), x, y
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("reach", [2, 7, 46])
+def test_the_roi_finders_compiled_features_are_the_numpy_ones(seed, reach):
+    """rois._features (clmatcap.loops.roi_features) finds the same peaks and edges, with the same
+    s² to the bit and in the same order, as the numpy form it replaced."""
     from clmatcap.decompose import rois
 
-    rng = np.random.default_rng(reach)
-    a = rng.normal(size=(7, 3 * reach + 11))
-    a[:, :3] = np.inf
-    a[2, -4:] = -np.inf
-    size = reach + 1
-    for filt in (minimum_filter1d, maximum_filter1d):
-        left = filt(a, size, axis=1, origin=reach - size // 2, mode="nearest")
-        right = filt(a, size, axis=1, origin=-(size // 2), mode="nearest")
-        got = rois._one_sided(filt, a, reach)
-        assert np.array_equal(got[0], left) and np.array_equal(got[1], right)
-        both = np.minimum(left, right) if filt is minimum_filter1d else np.maximum(left, right)
-        assert np.array_equal(filt(a, 2 * reach + 1, axis=1, mode="nearest"), both)
+    p, keep, pix_theta, step, x, y = _profiles(seed)
+    seen = set()
+    for contrast in (1e-3, 0.05, 0.3):
+        expected = _roi_features_numpy(p, keep, pix_theta, step, reach, contrast, x, y)
+        w2, cx, cy, is_edge = rois._features(p, keep, pix_theta, step, reach, contrast, x, y)
+        got = [
+            (a, b, c, "edge" if e else "peak")
+            for a, b, c, e in zip(w2.tolist(), cx.tolist(), cy.tolist(), is_edge)
+        ]
+        assert got == expected
+        seen |= {kind for *_, kind in expected}
+    # a reach of 2 samples leaves the blobs' prominence to their noise, so peaks may be none there
+    assert seen == {"peak", "edge"} if reach > 2 else "edge" in seen
+
+
+def test_the_roi_finders_features_on_a_component_are_the_numpy_ones():
+    """The same on the great-circle profiles of a real component (a bench MatCap's high part)."""
+    from clmatcap.decompose import rois
+
+    rgb = generate("sharp-noisy-8-bit", 200)
+    disk = Disk.inscribed(200, 200)
+    lum = luminance(np.asarray(rgb, np.float32)).astype(np.float64)
+    t, step, x, y, prof, ok = rois._great_circle_profiles(lum, disk)
+    p = rois._smooth_masked(prof, ok, 1.0)
+    keep = np.isfinite(p) & (np.abs(np.sin(t)) <= rois.RIM_RHO)[None, :]
+    pix_theta = 1.0 / (disk.r * np.maximum(np.cos(t), 1e-6))
+    reach = max(2, int(round(rois.PROMINENCE_REACH / step)))
+    expected = _roi_features_numpy(p, keep, pix_theta, step, reach, 0.01, x, y)
+    w2, cx, cy, is_edge = rois._features(p, keep, pix_theta, step, reach, 0.01, x, y)
+    assert len(expected) > 10
+    assert [c[:3] for c in expected] == list(zip(w2.tolist(), cx.tolist(), cy.tolist()))

@@ -560,7 +560,8 @@ class _Model:
             dr = dac + dc.T @ af
         else:
             dr = dac
-        self._jacobian_key, self._jacobian = key, dr.T / self.weight_scale
+        # (N, P) as a view of a C-ordered (P, N): MINPACK takes the (P, N) rows as they are
+        self._jacobian_key, self._jacobian = key, (dr / self.weight_scale).T
         return self._jacobian
 
 
@@ -599,8 +600,17 @@ def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None
         # MINPACK's lmder as least_squares(method="lm", x_scale="jac") calls it, through
         # leastsq: least_squares evaluates the Jacobian once more at the answer, for an
         # optimality figure the search does not read.
+        # col_deriv: the Jacobian's columns handed over as C-ordered rows, no transposed copies.
         x, _, info, message, status = optimize.leastsq(
-            fun, x0, Dfun=jac, full_output=True, ftol=tol, xtol=tol, gtol=1e-8, maxfev=MAX_EVALUATIONS
+            fun,
+            x0,
+            Dfun=lambda x: jac(x).T,
+            col_deriv=True,
+            full_output=True,
+            ftol=tol,
+            xtol=tol,
+            gtol=1e-8,
+            maxfev=MAX_EVALUATIONS,
         )
     except (ValueError, np.linalg.LinAlgError) as exc:  # degenerate design
         log.debug("lobe fit from %s failed: %s", model.params(z0)[: model.nfilt], exc)

@@ -130,25 +130,25 @@ def _smooth_masked(prof: np.ndarray, ok: np.ndarray, sigma: float) -> np.ndarray
     return np.where(ok & (den > 1e-6), num / np.where(den > 1e-6, den, 1.0), np.nan)
 
 
-def _one_sided(filt, a: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
-    """``filt`` (a scipy 1D rank filter) along axis 1 over [n - reach, n] and over [n, n + reach].
-
-    One pass: beyond the line's end the "nearest" mode repeats its last value, so the window
-    [n, n + reach] is the window [m - reach, m] at m = n + reach of the line extended by that
-    many copies of it.
+def _features(p, keep, pix_theta, step: float, reach: int, contrast: float, x, y):
+    """Every peak, then every edge, along the profiles (module docstring), sharpest first:
+    ``(s², x, y, is_edge)`` arrays, in a stable order (of two with the same s², the one found
+    first).  The rule, spelled out, is :func:`clmatcap.loops.roi_features`; an edge's s² is
+    ``math.pow(s, 2)``, as numpy's scalar ``s ** 2`` is.
     """
-    size = reach + 1
-    ext = np.concatenate([a, np.repeat(a[:, -1:], reach, axis=1)], axis=1)
-    left = filt(ext, size, axis=1, origin=reach - size // 2, mode="nearest")
-    return left[:, : a.shape[1]], left[:, reach:]
+    from clmatcap.loops import roi_features  # numba: imported where first needed
 
-
-def _shifted(a: np.ndarray, k: int) -> np.ndarray:
-    """a[:, n + k] at column n, the nearest valid end value beyond the line's ends."""
-    n = a.shape[1]
-    idx = np.clip(np.arange(n) + k, 0, n - 1)
-    out = a[:, idx]
-    return np.where(np.isfinite(out), out, a)
+    size = p.shape[0] * p.shape[1]
+    peaks, edges = np.empty((size, 3)), np.empty((size, 3))
+    n_peaks, n_edges = roi_features(
+        p, keep, pix_theta, float(step), int(reach), float(contrast), peaks, edges
+    )
+    found = np.concatenate([peaks[:n_peaks], edges[:n_edges]])
+    w2 = found[:, 2]
+    w2[n_peaks:] = [math.pow(w, 2.0) for w in w2[n_peaks:].tolist()]
+    order = np.argsort(w2, kind="stable")
+    line, at = found[order, 0].astype(np.int64), found[order, 1].astype(np.int64)
+    return w2[order], x[line, at], y[line, at], order >= n_peaks
 
 
 def find_roi_candidates(
@@ -170,7 +170,7 @@ def find_roi_candidates(
     list of RoiCandidate
         At most ``AUTO_ROI_MAX``, no two closer than max(5 px, 0.05 r).
     """
-    from scipy.ndimage import binary_dilation, maximum_filter1d, minimum_filter1d
+    from scipy.ndimage import binary_dilation
 
     lum = np.asarray(check_luminance(lum, disk), dtype=np.float64)
     mask = disk_mask(disk)
@@ -186,79 +186,24 @@ def find_roi_candidates(
 
     t, step, x, y, prof, ok = _great_circle_profiles(lum, disk)
     p = _smooth_masked(prof, ok, 1.0)
-    valid = np.isfinite(p)
     reach = max(2, int(round(PROMINENCE_REACH / step)))
-    big = np.where(valid, p, np.inf)
-    low = np.where(valid, p, -np.inf)
-    # one-sided minima / maxima over [n - reach, n] and [n, n + reach]
-    left_min, right_min = _one_sided(minimum_filter1d, big, reach)
-    left_max, right_max = _one_sided(maximum_filter1d, low, reach)
-
     rho = np.abs(np.sin(t))[None, :]
-    cos_t = np.cos(t)[None, :]
+    cos_t = np.cos(t)
     pix_theta = 1.0 / (disk.r * np.maximum(cos_t, 1e-6))  # θ extent of one pixel
-    keep = valid & (rho <= RIM_RHO) & (rho * disk.r <= disk.r - 3.0)
+    keep = np.isfinite(p) & (rho <= RIM_RHO) & (rho * disk.r <= disk.r - 3.0)
     if sat.any():
         near_sat = binary_dilation(sat, iterations=3)
         xi = np.clip(np.floor(x).astype(np.int64), 0, disk.width - 1)
         yi = np.clip(np.floor(y).astype(np.int64), 0, disk.height - 1)
         keep &= ~near_sat[yi, xi]
-
-    pl, pc, pr = p[:, :-2], p[:, 1:-1], p[:, 2:]
-    cands: list[tuple[float, float, float, str]] = []
-    with np.errstate(invalid="ignore", divide="ignore"):
-        # peaks (blobs along θ)
-        is_peak = (pc >= pl) & (pc > pr)
-        base = np.maximum(left_min[:, 1:-1], right_min[:, 1:-1])
-        prom = pc - base
-        curv = (pl - 2.0 * pc + pr) / (step * step)
-        w2 = prom / -curv
-        good = (
-            is_peak
-            & keep[:, 1:-1]
-            & (prom >= contrast)
-            & (curv < 0)
-            & (w2 >= (1.5 * pix_theta[:, 1:-1]) ** 2)
-            & np.isfinite(w2)
-        )
-        for li, ni in zip(*np.nonzero(good)):
-            cands.append((float(w2[li, ni]), float(x[li, ni + 1]), float(y[li, ni + 1]), "peak"))
-        # edges (steps along θ, for R')
-        d = (pr - pl) / (2.0 * step)
-        ad = np.abs(d)
-        ad_l = np.concatenate([np.full((ad.shape[0], 1), np.nan), ad[:, :-1]], axis=1)
-        ad_r = np.concatenate([ad[:, 1:], np.full((ad.shape[0], 1), np.nan)], axis=1)
-        is_edge = (ad >= ad_l) & (ad > ad_r)
-        rise = np.where(d > 0, right_max[:, 1:-1] - left_min[:, 1:-1], left_max[:, 1:-1] - right_min[:, 1:-1])
-        # a step, not the flank of a peak: the far ends still differ by half
-        # the rise, and no opposite slope of a quarter of this one's is in reach
-        far = _shifted(p, reach)[:, 1:-1] - _shifted(p, -reach)[:, 1:-1]
-        dfull = np.full(p.shape, np.nan)
-        dfull[:, 1:-1] = d
-        d_min = np.where(np.isfinite(dfull), dfull, np.inf)
-        d_max = np.where(np.isfinite(dfull), dfull, -np.inf)
-        # the extremes over both sides of the reach, [n - reach, n + reach]
-        d_lo = minimum_filter1d(d_min, 2 * reach + 1, axis=1, mode="nearest")
-        d_hi = maximum_filter1d(d_max, 2 * reach + 1, axis=1, mode="nearest")
-        opposite = np.where(d > 0, -d_lo[:, 1:-1], d_hi[:, 1:-1])
-        step_kept = (np.where(d > 0, far, -far) >= 0.5 * rise) & (opposite <= 0.25 * ad)
-        w_e = rise / (math.sqrt(2.0 * math.pi) * ad)
-        good = (
-            is_edge
-            & keep[:, 1:-1]
-            & (rise >= contrast)
-            & step_kept
-            & np.isfinite(w_e)
-            & (w_e >= 1.5 * pix_theta[:, 1:-1])
-        )
-        for li, ni in zip(*np.nonzero(good)):
-            cands.append((float(w_e[li, ni] ** 2), float(x[li, ni + 1]), float(y[li, ni + 1]), "edge"))
-    cands.sort(key=lambda c: c[0])
+    w2, cx, cy, is_edge = _features(p, keep, pix_theta, step, reach, contrast, x, y)
     sep = max(5.0, 0.05 * disk.r)
     chosen: list[RoiCandidate] = []
-    for w2_c, cx, cy, kind in cands:
-        if all((cx - (c.x + 0.5)) ** 2 + (cy - (c.y + 0.5)) ** 2 >= sep * sep for c in chosen):
-            chosen.append(RoiCandidate(int(math.floor(cx)), int(math.floor(cy)), kind, w2_c))
+    for k in range(w2.size):
+        px, py = float(cx[k]), float(cy[k])
+        if all((px - (c.x + 0.5)) ** 2 + (py - (c.y + 0.5)) ** 2 >= sep * sep for c in chosen):
+            kind = "edge" if is_edge[k] else "peak"
+            chosen.append(RoiCandidate(int(math.floor(px)), int(math.floor(py)), kind, float(w2[k])))
             if len(chosen) >= AUTO_ROI_MAX:
                 break
     return chosen
