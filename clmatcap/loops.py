@@ -201,4 +201,95 @@ def roi_features(p, keep, pix_theta, step, reach, contrast, peaks, edges):
     return n_peaks, n_edges
 
 
-__all__ = ["bilinear_taps", "compiled", "ransac_scores", "roi_features"]
+@compiled
+def signature_spans(variance, k0, k_top, vs, n_out):
+    """Step one of :func:`clmatcap.decompose.signatures.analyse_signatures`, per signature (row):
+    the entries from ``k0`` that are finite and > 0, up to ``k_top[p]`` (exclusive), their count
+    (``n_out``) and, from ``k0`` on, the curve smoothed as the numpy form smooths it (the ends
+    kept); the rest of ``vs`` is 1."""
+    n_pix, n_eps = variance.shape
+    for p in range(n_pix):
+        row = variance[p]
+        k1 = k0
+        while k1 < k_top[p] and np.isfinite(row[k1]) and row[k1] > 0:
+            k1 += 1
+        n = k1 - k0
+        n_out[p] = n
+        for k in range(n_eps):
+            vs[p, k] = 1.0
+        for k in range(n):
+            i = k0 + k
+            vs[p, i] = (
+                row[i] if k == 0 or k == n - 1 else 0.25 * row[i - 1] + 0.5 * row[i] + 0.25 * row[i + 1]
+            )
+
+
+@compiled
+def _fig4_pick(c, lc, epsilons, k0, step0, condition, settled, tol_rel, d1):
+    """Fig. 4 on one smoothed curve ``c`` (from ε index ``k0``) and its log ``lc``: (k, case), k
+    from the curve's start, case 0 "minimum", 1 "inflection", 2 "widest"; k = -1 for none."""
+    n = c.size
+    d1[0], d1[n - 1] = c[1] - c[0], c[n - 1] - c[n - 2]
+    for k in range(1, n - 1):
+        d1[k] = 0.5 * (c[k + 1] - c[k - 1])
+    last_concave = -1
+    for k in range(1, n - 1):
+        d2 = c[k + 1] - 2.0 * c[k] + c[k - 1]
+        tol = tol_rel * abs(c[k])
+        if d2 < -tol:
+            last_concave = k
+        elif d2 > tol and last_concave >= 0:
+            flat = last_concave  # the first of the flattest between the two inflections
+            for j in range(last_concave + 1, k + 1):
+                if abs(d1[j]) < abs(d1[flat]):
+                    flat = j
+            last_concave = -1
+            slope = 0.5 * (lc[flat + 1] - lc[flat - 1]) / step0  # 0 < flat < n - 1
+            w = epsilons[k0 + flat] / 3.0
+            if slope <= settled and (np.isnan(condition) or c[flat] <= condition * (w * w)):
+                k = flat
+                while k + 1 < n and c[k + 1] <= c[k]:
+                    k += 1
+                return k, 0 if k > flat else 1
+    if abs((lc[n - 1] - lc[n - 2]) / step0) > settled:
+        return -1, -1
+    return n - 1, 2
+
+
+@compiled
+def signature_picks(variance, vs, log_vs, balance, epsilons, log_eps, k0, n_span, value, limits, out):
+    """Step two of :func:`clmatcap.decompose.signatures.analyse_signatures`, per row, with
+    ``log_vs`` numpy's log of ``vs`` (numpy's SIMD log is not libm's): out[p] = (index, case),
+    case as :func:`_fig4_pick` gives it, -1 for no pick, -2 where the ladder is not even in ln ε
+    over the span (the caller takes the numpy form there).  ``limits`` holds the condition (NaN
+    for none), the settled slope, the curvature tolerance and the balance limit, which ``value``
+    picks must not exceed and derivative picks must reach.  Every value is the numpy form's, in
+    its order.
+    """
+    condition, settled, tol_rel, balance_limit = limits[0], limits[1], limits[2], limits[3]
+    d1 = np.empty(variance.shape[1])
+    for p in range(variance.shape[0]):
+        out[p, 0], out[p, 1] = -1, -1
+        n = n_span[p]
+        if n < 4:
+            continue
+        lo_step, hi_step = np.inf, -np.inf
+        for j in range(k0, k0 + n - 1):
+            step = log_eps[j + 1] - log_eps[j]
+            lo_step, hi_step = min(lo_step, step), max(hi_step, step)
+        if not hi_step - lo_step < 1e-9:
+            out[p, 1] = -2
+            continue
+        step0 = log_eps[k0 + 1] - log_eps[k0]
+        k, case = _fig4_pick(
+            vs[p, k0 : k0 + n], log_vs[p, k0 : k0 + n], epsilons, k0, step0, condition, settled, tol_rel, d1
+        )
+        if k < 0:
+            continue
+        b = balance[p, k0 + k]
+        if (value and not b <= balance_limit) or (not value and not b >= balance_limit):
+            continue
+        out[p, 0], out[p, 1] = k0 + k, case
+
+
+__all__ = ["bilinear_taps", "compiled", "ransac_scores", "roi_features", "signature_picks", "signature_spans"]

@@ -274,6 +274,64 @@ def test_analysis_floor_and_ceiling():
     assert pick.epsilon <= 0.5
 
 
+def _random_signatures(rng, eps, count):
+    """Curves of every shape Fig. 4 meets: initial rises, second rises, overshoots, shelves, noise,
+    8-bit steps, NaN and negative entries, and their balances."""
+    u = np.log(eps)
+    rows = []
+    for _ in range(count):
+        v = 10.0 ** rng.uniform(-3, 0.3) / (1.0 + np.exp(-rng.uniform(1, 8) * (u - rng.uniform(-4, 0))))
+        if rng.uniform() < 0.6:
+            v = v + v[-1] * rng.uniform(0, 1) * np.exp(rng.uniform(1, 4) * (u - rng.uniform(-2, 0.5)))
+        if rng.uniform() < 0.4:
+            v = v + rng.uniform(0, 0.5) * np.exp(-((u - rng.uniform(-3, 0)) ** 2) / rng.uniform(0.05, 0.5))
+        v = v * (1.0 + rng.normal(scale=rng.choice([0.0, 1e-3, 3e-2]), size=v.size))
+        if rng.uniform() < 0.3:
+            v = np.round(v * 64.0) / 64.0
+        if rng.uniform() < 0.2:
+            v[rng.integers(0, v.size)] = rng.choice([np.nan, -1.0, 0.0])
+        rows.append(v)
+    return np.array(rows), rng.uniform(0, 1, size=(count, eps.size))
+
+
+@pytest.mark.parametrize("signal", signatures.SIGNALS)
+@pytest.mark.parametrize("condition", [None, 3.0])
+def test_the_compiled_fig4_picks_are_the_numpy_ones(signal, condition):
+    """analyse_signatures (compiled) gives analyse_signature's pick on every row: the same index,
+    ε, variance and case, or None."""
+    rng = np.random.default_rng(len(signal) + int(condition or 0))
+    eps = window_ladder()
+    variances, balances = _random_signatures(rng, eps, 1500)
+    ceilings = rng.uniform(0.2, math.pi / 2, size=1500)
+    floor = 0.03
+    got = signatures.analyse_signatures(
+        variances, balances, eps, floor=floor, signal=signal, ceilings=ceilings, condition=condition
+    )
+    expected = [
+        analyse_signature(v, b, eps, floor=floor, signal=signal, ceiling=c, condition=condition)
+        for v, b, c in zip(variances, balances, ceilings)
+    ]
+    assert got == expected
+    cases = {pick.case for pick in expected if pick is not None}
+    # the condition leaves few plateaus narrow enough to reach a minimum after them
+    assert cases >= ({"inflection", "widest"} if condition else {"minimum", "inflection", "widest"})
+    assert None in expected
+
+
+def test_the_compiled_fig4_picks_take_the_numpy_form_on_an_uneven_ladder():
+    rng = np.random.default_rng(5)
+    eps = np.sort(rng.uniform(0.01, math.pi / 2, size=40))
+    variances, balances = _random_signatures(rng, eps, 50)
+    ceilings = np.full(50, math.pi / 2)
+    got = signatures.analyse_signatures(
+        variances, balances, eps, floor=0.02, signal="value", ceilings=ceilings
+    )
+    expected = [analyse_signature(v, b, eps, floor=0.02, signal="value") for v, b in zip(variances, balances)]
+    assert got == expected and any(pick is not None for pick in expected)
+    with pytest.raises(ValueError, match="signal"):
+        signatures.analyse_signatures(variances, balances, eps, floor=0.02, signal="both", ceilings=ceilings)
+
+
 # --- Fig. 5: accuracy on analytic primitives --------------------------------
 
 

@@ -107,7 +107,7 @@ from clmatcap.decompose.signatures import (
     WINDOW_MAX,
     SignaturePick,
     Signatures,
-    analyse_signature,
+    analyse_signatures,
     analysis_ceiling,
     analysis_floor,
     compute_signatures,
@@ -222,23 +222,19 @@ def _pick_all(
     sig: Signatures, signals: Sequence[str], floor: float, disk: Disk, wanted=None
 ) -> dict[str, list[SignaturePick | None]]:
     """Fig. 4 picks per signal and pixel; ``wanted(signal, pixel)`` False skips one (None)."""
+    ceilings = np.array([analysis_ceiling(disk, pixel) for pixel in sig.pixels], dtype=np.float64)
     picks = {}
     for s in signals:
-        curves = sig.curves(s)
-        picks[s] = [
-            analyse_signature(
-                curves[p],
-                sig.balance[p],
-                sig.epsilons,
-                floor=floor,
-                signal=s,
-                ceiling=analysis_ceiling(disk, sig.pixels[p]),
-                condition=CONDITION_MAX if s == "derivative" else None,
-            )
-            if wanted is None or wanted(s, p)
-            else None
-            for p in range(curves.shape[0])
-        ]
+        found = analyse_signatures(
+            sig.curves(s),
+            sig.balance,
+            sig.epsilons,
+            floor=floor,
+            signal=s,
+            ceilings=ceilings,
+            condition=CONDITION_MAX if s == "derivative" else None,
+        )
+        picks[s] = [pick if wanted is None or wanted(s, p) else None for p, pick in enumerate(found)]
     return picks
 
 

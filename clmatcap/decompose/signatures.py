@@ -414,6 +414,72 @@ def analysis_ceiling(disk: Disk, pixel) -> float:
     return min(WINDOW_MAX, RIM_REACH * (math.pi / 2 - math.asin(rho)))
 
 
+_CASES = ("minimum", "inflection", "widest")
+
+
+def analyse_signatures(
+    variances: np.ndarray,
+    balances: np.ndarray,
+    epsilons: np.ndarray,
+    *,
+    floor: float,
+    signal: str,
+    ceilings: np.ndarray,
+    condition: float | None = None,
+) -> list[SignaturePick | None]:
+    """:func:`analyse_signature` of every row of ``variances`` (P, K) with its ``balances`` row and
+    ceiling (P,): the same picks, in compiled loops (:mod:`clmatcap.loops`); the logarithms
+    are numpy's, taken once for all rows."""
+    from clmatcap.loops import signature_picks, signature_spans  # numba: imported where first needed
+
+    if signal not in SIGNALS:
+        raise ValueError(f"unknown signal {signal!r}; expected one of {SIGNALS}")
+    variances = np.ascontiguousarray(variances, dtype=np.float64)
+    balances = np.ascontiguousarray(balances)
+    epsilons = np.asarray(epsilons, dtype=np.float64)
+    ceilings = np.asarray(ceilings, dtype=np.float64)
+    if variances.shape[0] == 0:
+        return []
+    k0 = int(np.searchsorted(epsilons, floor))
+    k_top = np.searchsorted(epsilons, ceilings * (1.0 + 1e-9), side="right").astype(np.int64)
+    vs, n_span = np.empty_like(variances), np.empty(variances.shape[0], np.int64)
+    signature_spans(variances, k0, k_top, vs, n_span)
+    value = signal == "value"
+    out = np.empty((variances.shape[0], 2), np.int64)
+    limits = np.array(
+        [
+            np.nan if condition is None else float(condition),
+            SETTLED_SLOPE,
+            CURVATURE_TOL,
+            VALUE_BALANCE_MAX if value else DERIV_BALANCE_MIN,
+        ]
+    )
+    signature_picks(
+        variances, vs, np.log(vs), balances, epsilons, np.log(epsilons), k0, n_span, value, limits, out
+    )
+    picks: list[SignaturePick | None] = []
+    for p, (index, case) in enumerate(out.tolist()):
+        if case == -2:  # a ladder uneven in ln ε: the numpy form's non-uniform gradient
+            picks.append(
+                analyse_signature(
+                    variances[p],
+                    balances[p],
+                    epsilons,
+                    floor=floor,
+                    signal=signal,
+                    ceiling=float(ceilings[p]),
+                    condition=condition,
+                )
+            )
+        elif case < 0:
+            picks.append(None)
+        else:
+            picks.append(
+                SignaturePick(index, float(epsilons[index]), float(variances[p, index]), _CASES[case])
+            )
+    return picks
+
+
 def _gradient(v: np.ndarray) -> np.ndarray:
     """np.gradient of a short curve on a unit grid (central inside, one-sided at ends), minus its overhead."""
     g = np.empty_like(v)
