@@ -174,12 +174,17 @@ class _Warp:
     dvar: float
 
 
-def _warp(theta: np.ndarray, nu: float) -> _Warp:
-    """The :class:`_Warp` of samples at polar angles θ."""
+def _warp(theta: np.ndarray, nu: float, out: tuple[np.ndarray, ...] | None = None) -> _Warp:
+    """The :class:`_Warp` of samples at polar angles θ; its sin t, cos t and dt/dν written into
+    ``out`` (three (N,) arrays) when given."""
     mu, dmu = mu_of_nu(nu), _mu_slope(nu)
+    sin_t, cos_t, dt = (np.empty(theta.shape) for _ in range(3)) if out is None else out
     t = (1.0 + mu) * theta
+    np.sin(t, out=sin_t)
+    np.cos(t, out=cos_t)
+    np.multiply(theta, dmu, out=dt)
     dvar = 2.0 * (1.0 + mu) * dmu * nu + (1.0 + mu) ** 2
-    return _Warp(np.sin(t), np.cos(t), (1.0 + mu) ** 2 * nu, theta * dmu, dvar)
+    return _Warp(sin_t, cos_t, (1.0 + mu) ** 2 * nu, dt, dvar)
 
 
 def _eroded(mask: np.ndarray) -> np.ndarray:
@@ -368,6 +373,7 @@ class _Point(NamedTuple):
     warps: list
     sin_t: np.ndarray
     cos_t: np.ndarray
+    dt: np.ndarray
     var: np.ndarray
     sin_l: np.ndarray
     cos_l: np.ndarray
@@ -428,14 +434,22 @@ class _Model:
         frac = np.clip((np.log(nu) - self.log_lo) / self.log_span, 1e-6, 1 - 1e-6)
         return np.log(frac / (1.0 - frac))
 
-    def warped(self, nu: float) -> _Warp:
-        """:func:`_warp` of the samples, kept for the last few ν (a held ν is asked for often)."""
-        hit = self._warps.get(nu)
-        if hit is None:
-            if len(self._warps) >= 8:
-                self._warps.pop(next(iter(self._warps)))
-            hit = self._warps[nu] = _warp(self.theta, nu)
-        return hit
+    def warped(self, nus) -> tuple[list[_Warp], np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`_warp` of the samples for each filter's ν, and their sin t, cos t and dt/dν
+        (F, N).  Warps are kept for the last few ν (a held ν is asked for often); a new one is
+        written straight into its rows."""
+        sin_t, cos_t, dt = (np.empty((len(nus), self.theta.size)) for _ in range(3))
+        ws = []
+        for i, nu in enumerate(nus):
+            hit = self._warps.get(nu)
+            if hit is None:
+                if len(self._warps) >= 8:
+                    self._warps.pop(next(iter(self._warps)))
+                hit = self._warps[nu] = _warp(self.theta, nu, (sin_t[i], cos_t[i], dt[i]))
+            else:
+                sin_t[i], cos_t[i], dt[i] = hit.sin, hit.cos, hit.dt
+            ws.append(hit)
+        return ws, sin_t, cos_t, dt
 
     def solve(self, design: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
         """Amplitudes ≥ 0 for a transposed design (columns, N), the residual, the NNLS ridge and
@@ -451,14 +465,13 @@ class _Model:
         if key != self._key:
             p = self.params(z)
             nf, off = self.nfilt, int(self.ambient)
-            ws = [self.warped(float(nu)) for nu in p[:nf]]
-            sin_t = np.stack([w.sin for w in ws])
-            cos_t = np.stack([w.cos for w in ws])
+            ws, sin_t, cos_t, dt = self.warped(p[:nf].tolist())
             var = np.array([w.var for w in ws])
             th, ph = p[nf::2], p[nf + 1 :: 2]
             sin_l, cos_l = np.sin(th), np.cos(th)
-            cos_d = np.stack([np.cos(ph), np.sin(ph)], axis=1) @ self._azimuth
-            sin_d = np.stack([-np.sin(ph), np.cos(ph)], axis=1) @ self._azimuth
+            cos_p, sin_p = np.cos(ph), np.sin(ph)
+            cos_d = np.stack([cos_p, sin_p], axis=1) @ self._azimuth
+            sin_d = np.stack([-sin_p, cos_p], axis=1) @ self._azimuth
             k, n = th.size, self.data.size
             x = np.empty((nf, k, n))
             lobe_cosines(sin_t, cos_t, cos_d, sin_l, cos_l, x)
@@ -471,7 +484,7 @@ class _Model:
             coef, r, ridge, gram = self.solve(design)
             self._key = key
             self._state = _Point(
-                p, ws, sin_t, cos_t, var, sin_l, cos_l, cos_d, sin_d, x, ang, design, coef, r, ridge, gram
+                p, ws, sin_t, cos_t, dt, var, sin_l, cos_l, cos_d, sin_d, x, ang, design, coef, r, ridge, gram
             )
             self.evaluations += 1
         return self._state
@@ -508,7 +521,7 @@ class _Model:
             s.var,
             s.sin_t,
             s.cos_t,
-            np.stack([w.dt for w in s.warps]),
+            s.dt,
             s.cos_d,
             s.sin_d,
             s.sin_l,

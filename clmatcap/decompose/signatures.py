@@ -90,7 +90,7 @@ import numpy as np
 import pyopencl as cl
 
 from clmatcap.conventions import Disk, bilinear, disk_mask, pixel_uv
-from clmatcap.opencl.device import get_program, get_queue, round_up, to_device
+from clmatcap.opencl.device import get_kernel, get_program, get_queue, round_up, to_device
 
 log = logging.getLogger(__name__)
 
@@ -231,15 +231,18 @@ def _sampling(disk: Disk, epsilons: np.ndarray) -> tuple[float, int]:
     return h, n_half
 
 
+def _defines() -> dict:
+    """The kernel's constants, from this module."""
+    return {
+        "MIN_SAMPLES": int(MIN_SAMPLES),
+        "N_OUT": int(N_OUT),
+        "DERIV_BALANCE": f"{float(DERIV_BALANCE_MIN)!r}f",
+    }
+
+
 def signature_program(ctx: cl.Context) -> cl.Program:
     """``kernels/signatures.cl`` built with its constants from this module (the kernel has no defaults)."""
-    return get_program(
-        ctx,
-        "signatures",
-        MIN_SAMPLES=int(MIN_SAMPLES),
-        N_OUT=int(N_OUT),
-        DERIV_BALANCE=f"{float(DERIV_BALANCE_MIN)!r}f",
-    )
+    return get_program(ctx, "signatures", **_defines())
 
 
 def compute_signatures(
@@ -272,7 +275,6 @@ def compute_signatures(
         return Signatures(pix, eps, *(np.zeros((0, n_eps), np.float32) for _ in range(N_OUT)))
     h, n_half = _sampling(disk, eps)
     queue = get_queue(ctx)
-    program = signature_program(ctx)
     line = 2 * n_half + 3
     mf = cl.mem_flags
     lum_buf = to_device(queue, lum)
@@ -281,7 +283,7 @@ def compute_signatures(
     scratch = cl.Buffer(ctx, mf.READ_WRITE, size=4 * n_pix * 2 * line)
     out = np.empty((n_pix, N_OUT, n_eps), np.float32)
     out_buf = cl.Buffer(ctx, mf.WRITE_ONLY, size=out.nbytes)
-    kernel = cl.Kernel(program, "signatures")
+    kernel = get_kernel(ctx, "signatures", "signatures", **_defines())  # this thread's, made once
     kernel.set_args(
         lum_buf,
         np.int32(disk.width),
