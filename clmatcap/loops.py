@@ -292,4 +292,34 @@ def signature_picks(variance, vs, log_vs, balance, epsilons, log_eps, k0, n_span
         out[p, 0], out[p, 1] = k0 + k, case
 
 
-__all__ = ["bilinear_taps", "compiled", "ransac_scores", "roi_features", "signature_picks", "signature_spans"]
+@compiled
+def ray_taps(planes, fx, fy, out):
+    """The bilinear samples of :class:`clmatcap.io.disk._Rays` at (fx, fy), pixel coordinates less
+    half a pixel already clipped to the frame: per plane (P, H, W) float32, its value at each
+    point into out (P, N), as the numpy form takes it: the lower taps at the floor (at most the
+    second-to-last pixel), the upper ones a pixel on unless on the last, then
+    top + (bottom - top) wy of the rows' top = a + (b - a) wx, all in float32."""
+    n_planes, h, w = planes.shape
+    for k in range(fx.size):
+        x0 = min(int(fx[k]), max(w - 2, 0))
+        y0 = min(int(fy[k]), max(h - 2, 0))
+        wx = np.float32(fx[k] - x0)
+        wy = np.float32(fy[k] - y0)
+        x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
+        for c in range(n_planes):
+            a, b = planes[c, y0, x0], planes[c, y0, x1]
+            d, e = planes[c, y1, x0], planes[c, y1, x1]
+            top = a + (b - a) * wx
+            bottom = d + (e - d) * wx
+            out[c, k] = top + (bottom - top) * wy
+
+
+__all__ = [
+    "bilinear_taps",
+    "compiled",
+    "ransac_scores",
+    "ray_taps",
+    "roi_features",
+    "signature_picks",
+    "signature_spans",
+]

@@ -256,3 +256,45 @@ def test_ransac_scores_are_numpys_counts_at_the_band_edges_too():
     ransac_scores(px, py, ux, uy, r, tolerance, got)
     dist = np.hypot(px[None, :] - ux[:, None], py[None, :] - uy[:, None])
     assert np.array_equal(got, (np.abs(dist - r[:, None]) < tolerance).sum(axis=1))
+
+
+def _ray_samples_numpy(planes, w, h, cx, cy, radii, t):
+    """disk._Rays.sample as numpy took it before its taps were compiled."""
+    xs = cx + radii[None, :] * np.cos(t)[:, None]
+    ys = cy + radii[None, :] * np.sin(t)[:, None]
+    fx = np.clip(xs - 0.5, 0.0, w - 1.0)
+    fy = np.clip(ys - 0.5, 0.0, h - 1.0)
+    x0 = np.minimum(fx.astype(np.intp), max(w - 2, 0))
+    y0 = np.minimum(fy.astype(np.intp), max(h - 2, 0))
+    wx = (fx - x0).astype(np.float32)
+    wy = (fy - y0).astype(np.float32)
+    dx = np.minimum(x0 + 1, w - 1) - x0
+    i00 = y0 * w + x0
+    i10 = i00 + (np.minimum(y0 + 1, h - 1) - y0) * w
+    vals = []
+    for p in planes:
+        flat = p.ravel()
+        top = flat[i00] + (flat[i00 + dx] - flat[i00]) * wx
+        bottom = flat[i10] + (flat[i10 + dx] - flat[i10]) * wx
+        vals.append(top + (bottom - top) * wy)
+    return vals
+
+
+@pytest.mark.parametrize("shape", [(64, 48), (7, 5), (1, 9), (6, 1), (2, 2)])
+def test_the_ray_samples_are_the_numpy_bilinear_taps(shape):
+    """loops.ray_taps gives _Rays.sample's values to the bit, inside the frame, past its edges and on
+    frames one or two pixels wide."""
+    from clmatcap.io import disk as disk_module
+
+    rng = np.random.default_rng(shape[0] * 31 + shape[1])
+    planes = [rng.uniform(0, 4, size=shape).astype(np.float32) for _ in range(3)]
+    h, w = shape
+    rays = disk_module._Rays(planes)
+    for cx, cy in ((w / 2, h / 2), (0.0, h + 0.3), (w * 0.9, 0.2)):
+        radii = np.linspace(0.0, 1.5 * max(h, w), 37)
+        t = rng.uniform(0, 2 * np.pi, size=29)
+        got, in_frame, xs, ys = rays.sample(cx, cy, radii, t)
+        expected = _ray_samples_numpy(planes, w, h, cx, cy, radii, t)
+        assert len(got) == 3 and not in_frame.all() and in_frame.any()
+        for a, b in zip(got, expected):
+            assert a.dtype == np.float32 and a.shape == b.shape and np.array_equal(a, b)

@@ -299,31 +299,22 @@ class _Rays:
     """Samples of full-resolution planes along rays through a circle's centre."""
 
     def __init__(self, planes: list[np.ndarray]):
-        self.planes = planes
-        self.h, self.w = planes[0].shape
+        self.planes = np.stack([np.asarray(p, dtype=np.float32) for p in planes])
+        self.h, self.w = self.planes.shape[1:]
 
     def sample(self, cx: float, cy: float, radii: np.ndarray, t: np.ndarray):
         """Bilinear samples (one array per plane, (rays, radii)) and whether each point is in the frame."""
+        from clmatcap.loops import ray_taps  # numba: imported where first needed
+
         xs = cx + radii[None, :] * np.cos(t)[:, None]
         ys = cy + radii[None, :] * np.sin(t)[:, None]
         in_frame = (xs >= 0) & (xs <= self.w) & (ys >= 0) & (ys <= self.h)
         # Pixel (i, j) has its centre at (i + .5, j + .5); outside the frame the edge pixels repeat.
         fx = np.clip(xs - 0.5, 0.0, self.w - 1.0)
         fy = np.clip(ys - 0.5, 0.0, self.h - 1.0)
-        x0 = np.minimum(fx.astype(np.intp), max(self.w - 2, 0))
-        y0 = np.minimum(fy.astype(np.intp), max(self.h - 2, 0))
-        wx = (fx - x0).astype(np.float32)
-        wy = (fy - y0).astype(np.float32)
-        dx = np.minimum(x0 + 1, self.w - 1) - x0
-        i00 = y0 * self.w + x0
-        i10 = i00 + (np.minimum(y0 + 1, self.h - 1) - y0) * self.w
-        vals = []
-        for p in self.planes:
-            flat = p.ravel()
-            top = flat[i00] + (flat[i00 + dx] - flat[i00]) * wx
-            bottom = flat[i10] + (flat[i10 + dx] - flat[i10]) * wx
-            vals.append(top + (bottom - top) * wy)
-        return vals, in_frame, xs, ys
+        out = np.empty((self.planes.shape[0], xs.size), np.float32)
+        ray_taps(self.planes, fx.ravel(), fy.ravel(), out)
+        return list(out.reshape((-1, *xs.shape))), in_frame, xs, ys
 
 
 # ----------------------------------------------------------------------------- evidence
