@@ -463,15 +463,28 @@ inline float min16(float16 x)
                   pz##i = vload16(LANES * t + i, nz); \
     float16 a##i = (float16)(-INF_F), b##i = (float16)(-INF_F), c##i = (float16)(-INF_F);
 
-/* f_i: some lane of vector i may gain in a channel the block test let through */
+/* g<c>_i: some lane of vector i may gain in channel c (one the block test let through);
+ * f_i: in any channel */
 #define LANES_GAIN(i) \
-    const int f##i = (h0 && channel_gains(px##i, py##i, pz##i, ck, csk, e0, a##i, box0)) \
-        || (h1 && channel_gains(px##i, py##i, pz##i, ck, csk, e1, b##i, box1)) \
-        || (h2 && channel_gains(px##i, py##i, pz##i, ck, csk, e2, c##i, box2));
+    const int g0##i = h0 && channel_gains(px##i, py##i, pz##i, ck, csk, e0, a##i, box0); \
+    const int g1##i = h1 && channel_gains(px##i, py##i, pz##i, ck, csk, e1, b##i, box1); \
+    const int g2##i = h2 && channel_gains(px##i, py##i, pz##i, ck, csk, e2, c##i, box2); \
+    const int f##i = g0##i || g1##i || g2##i;
 
-/* the block's source pixels against the lanes of vector i, if any may gain */
+/* The block's source pixels against the lanes of vector i, if any may gain.  Most often
+ * one channel alone may (a highlight's hue, a colour's edge): then only its products are
+ * taken, the cosines being the same; a channel no lane can gain in would keep its bests. */
 #define LANES_EVAL(i) \
-    if (f##i) { \
+    if (f##i && g0##i + g1##i + g2##i == 1) { \
+        const __global float *wc = g0##i ? w : (g1##i ? w + n : w + 2 * n); \
+        float16 best = g0##i ? a##i : (g1##i ? b##i : c##i); \
+        for (int q = k * SLOTS; q < q_end; ++q) { \
+            const float qx = nx[q], qy = ny[q], qz = nz[q]; \
+            const float16 d = LANE_COSINES(i); \
+            MAX16(best, wc[q] * d); \
+        } \
+        if (g0##i) a##i = best; else if (g1##i) b##i = best; else c##i = best; \
+    } else if (f##i) { \
         for (int q = k * SLOTS; q < q_end; ++q) { \
             const float qx = nx[q], qy = ny[q], qz = nz[q]; \
             const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q]; \
@@ -479,8 +492,11 @@ inline float min16(float16 x)
         } \
     }
 
+/* n_p . n_q for the lanes of vector i: one expression wherever it is taken, so it rounds alike */
+#define LANE_COSINES(i) (px##i * qx + py##i * qy + pz##i * qz)
+
 #define LANES_STEP(i) { \
-    const float16 d = px##i * qx + py##i * qy + pz##i * qz; \
+    const float16 d = LANE_COSINES(i); \
     MAX16(a##i, w0 * d); MAX16(b##i, w1 * d); MAX16(c##i, w2 * d); }
 
 #define LANES_STORE(i) \
