@@ -423,27 +423,6 @@ inline int channel_gains(float16 px, float16 py, float16 pz, float4 ck, float2 c
     return any16(e < INF_F ? box_gains16(px, py, pz, box, b) : cone_gains16(px, py, pz, ck, csk, e, b));
 }
 
-/* The largest x . n over the 8 corners x of a box and the unit n within the
- * query cone (ct, angle with cosine and sine cst): |x| cos(max(0, a - beta))
- * with cos a = x . ct / |x|.  The box is the hull of its corners, so this
- * bounds what any of its points gives any pixel of the query block. */
-inline float box_cone_bound(__global const float4 *box, float4 ct, float2 cst)
-{
-    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
-    const float3 u = (float3)(a1.x, a1.y, a1.z) * a1.w, v = (float3)(a2.x, a2.y, a2.z) * a2.w,
-                 z = (float3)(a3.x, a3.y, a3.z) * a3.w;
-    const float3 cc = (float3)(c.x, c.y, c.z);
-    float best = -INF_F;
-    for (int corner = 0; corner < 8; ++corner) {
-        const float3 x = cc + ((corner & 1) ? u : -u) + ((corner & 2) ? v : -v) + ((corner & 4) ? z : -z);
-        const float d = CONE_DOT(x, ct), l2 = CONE_DOT(x, x);
-        const float len = sqrt_f(l2), s2 = l2 - d * d;
-        const float r = d >= len * cst.x ? len : d * cst.x + (s2 > 0.0f ? sqrt_f(s2) : 0.0f) * cst.y;
-        best = r > best ? r : best;
-    }
-    return best;
-}
-
 inline float min16(float16 x)
 {
     float8 a = x.lo < x.hi ? x.lo : x.hi;
@@ -550,12 +529,13 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
         const float e0 = ext[k], e1 = ext[nblocks + k], e2 = ext[2 * nblocks + k];
         __global const float4 *box0 = box + 4 * k, *box1 = box + 4 * (nblocks + k),
                               *box2 = box + 4 * (2 * nblocks + k);
-        /* the whole block first, with scalars: a channel helps no lane if it
-         * cannot beat the smallest lane best anywhere in the query cone */
+        /* the whole block first, with scalars: a channel helps no lane if its largest value
+         * at the closest angle of the two cones cannot beat the smallest lane best.  (The box's
+         * bound over the whole query cone, its 8 corners with two square roots each, cost as
+         * much as the lane vectors' own box tests below, and less was left for those: the
+         * opening 0.65-0.9x without it.) */
         const float cc = cos_closest(CONE_DOT(ct, ck), cst.x, cst.y, csk.x, csk.y);
-        const int h0 = may_beat(e0, cc, m0) && !(e0 < INF_F && box_cone_bound(box0, ct, cst) <= m0);
-        const int h1 = may_beat(e1, cc, m1) && !(e1 < INF_F && box_cone_bound(box1, ct, cst) <= m1);
-        const int h2 = may_beat(e2, cc, m2) && !(e2 < INF_F && box_cone_bound(box2, ct, cst) <= m2);
+        const int h0 = may_beat(e0, cc, m0), h1 = may_beat(e1, cc, m1), h2 = may_beat(e2, cc, m2);
         if (!(h0 || h1 || h2))
             continue;
         ++tested;
