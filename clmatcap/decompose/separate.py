@@ -34,7 +34,8 @@ Two exact evaluations share ``kernels/separate.cl``:
     source block's points (second order near the direction in which the
     block wins) then tests them against each query pixel's best so far, so
     only the few blocks round each winner are evaluated, with the
-    reference's arithmetic: the two give the same floats.  Query blocks run
+    reference's arithmetic (only the channel that may gain, when one alone
+    may): the two give the same floats.  Query blocks run
     in chunks whose candidate lists fit in ``CANDIDATE_SLAB_BYTES``, so
     memory grows with the image, not with its square.
 """
