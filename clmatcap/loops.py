@@ -314,6 +314,54 @@ def ray_taps(planes, fx, fy, out):
             out[c, k] = top + (bottom - top) * wy
 
 
+@compiled
+def _window_max_rows(a, half, out):
+    """out[y, x] = max of a[y, x .. x + 2 half] (a padded by ``half`` columns each side), in
+    passes over whole rows so that the compiler vectorises them; max is exact in any order."""
+    h, w = out.shape
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = a[y, x]
+        for k in range(1, 2 * half + 1):
+            for x in range(w):
+                t = a[y, x + k]
+                out[y, x] = t if t > out[y, x] else out[y, x]
+
+
+@compiled
+def speck_closing(v, inside, half, factor, specks):
+    """One channel of :func:`clmatcap.decompose.trust.trusted_sources`, in place: each in-disk
+    pixel darker than ``factor`` times the largest in-disk value of its (2 half + 1)² window,
+    and still darker than ``factor`` times that window's smallest such maximum (the closing),
+    takes the closing's value and is marked in ``specks``.  v (H, W) float32 of any strides,
+    inside (H, W) bool, factor float32; beyond the image the windows read nothing.  Minima,
+    maxima and the float32 products are exact, so the values are the numpy form's; every test
+    reads the values before any is filled."""
+    h, w = v.shape
+    pad = np.full((h + 2 * half, w + 2 * half), -np.inf, np.float32)
+    for y in range(h):
+        for x in range(w):
+            if inside[y, x]:
+                pad[y + half, x + half] = v[y, x]
+    rows = np.empty((h + 2 * half, w), np.float32)
+    _window_max_rows(pad, half, rows)
+    # the columns' maximum of the rows' is the window's: transposed, the same row passes
+    grown = np.empty((w, h), np.float32)
+    _window_max_rows(rows.T.copy(), half, grown)
+    for y in range(h):
+        for x in range(w):
+            if not (inside[y, x] and v[y, x] < factor * grown[x, y]):
+                continue
+            closed = np.float32(np.inf)
+            for yy in range(max(y - half, 0), min(y + half, h - 1) + 1):
+                for xx in range(max(x - half, 0), min(x + half, w - 1) + 1):
+                    if inside[yy, xx] and grown[xx, yy] < closed:
+                        closed = grown[xx, yy]
+            if v[y, x] < factor * closed:
+                v[y, x] = closed
+                specks[y, x] = True
+
+
 __all__ = [
     "bilinear_taps",
     "compiled",
@@ -322,4 +370,5 @@ __all__ = [
     "roi_features",
     "signature_picks",
     "signature_spans",
+    "speck_closing",
 ]

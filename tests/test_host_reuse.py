@@ -12,6 +12,7 @@ from scipy import ndimage
 from clmatcap import conventions
 from clmatcap.conventions import Disk, disk_mask, luminance
 from clmatcap.decompose import inpaint, lobes
+from clmatcap.decompose import separate as sep
 from clmatcap.decompose.estimate import base_color, estimate_component
 from clmatcap.decompose.pipeline import (
     _disk_peak,
@@ -390,3 +391,54 @@ def test_the_roi_finders_features_on_a_component_are_the_numpy_ones():
     w2, cx, cy, is_edge = rois._features(p, keep, pix_theta, step, reach, 0.01, x, y)
     assert len(expected) > 10
     assert [c[:3] for c in expected] == list(zip(w2.tolist(), cx.tolist(), cy.tolist()))
+
+
+def _trusted_sources_numpy(values, disk, untrusted):
+    """trust.trusted_sources as numpy took it before its closing was compiled (scipy's filters
+    for the windows: minima and maxima are exact, whatever computes them)."""
+    from clmatcap.decompose.trust import SPECK_CONTRAST, SPECK_PX
+
+    mask = disk_mask(disk)
+    ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    box = (slice(ys[0], ys[-1] + 1), slice(xs[0], xs[-1] + 1))
+    inside = mask[box]
+    out = np.array(values, dtype=np.float32)
+    specks = np.zeros(mask.shape, bool)
+    for c in range(values.shape[2]):
+        v = out[box + (c,)]
+        dilated = np.where(inside, v, -np.inf)
+        grown = ndimage.maximum_filter(dilated, SPECK_PX, mode="constant", cval=-np.inf)
+        dark = inside & (v < (1.0 - SPECK_CONTRAST) * grown)
+        eroded = np.where(inside, grown, np.inf)
+        closed = ndimage.minimum_filter(eroded, SPECK_PX, mode="constant", cval=np.inf)
+        hit = dark & (v < (1.0 - SPECK_CONTRAST) * closed)
+        v[hit] = closed[hit]
+        specks[box] |= hit
+    bad = ~mask | untrusted
+    out[bad] = np.inf
+    return out, int(np.count_nonzero(specks & ~bad))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_compiled_speck_closing_is_the_numpy_one(seed):
+    """trust.trusted_sources (loops.speck_closing) fills the same specks with the same values as
+    the numpy closing it replaced: dead pixels, thin lines, clusters, HDR values, a dark rim,
+    an off-centre disk whose bounding box is not the image's."""
+    from clmatcap.decompose.trust import trusted_sources
+
+    rng = np.random.default_rng(seed)
+    h, w = 70 + seed, 90 - seed
+    disk = Disk(cx=40.3 + seed, cy=36.7, r=30.5 + seed, width=w, height=h)
+    rgb = rng.uniform(0.2, 1.0, size=(h, w, 3)).astype(np.float32)
+    rgb *= np.float32(10.0 ** rng.uniform(-1, 2))  # HDR scales too
+    for _ in range(30):  # dead pixels and 1-3 px clusters, in one channel or all
+        y, x = rng.integers(0, h - 3), rng.integers(0, w - 3)
+        size = rng.integers(1, 4)
+        rgb[y : y + size, x : x + size, rng.integers(0, 3) if rng.uniform() < 0.5 else slice(None)] = 0.0
+    rgb[30, 10:60] *= 0.1  # a thin dark line
+    rgb = np.round(rgb * 64.0) / 64.0  # ties in the windows
+    untrusted = sep.rim_band_mask(disk, 2.0)
+    got, count = trusted_sources(rgb, disk, untrusted)
+    expected, expected_count = _trusted_sources_numpy(rgb, disk, untrusted)
+    assert count == expected_count and count > 0
+    assert np.array_equal(got, expected)

@@ -31,7 +31,7 @@ import functools
 
 import numpy as np
 
-from clmatcap.conventions import Disk, disk_mask, disk_uv, window_reduce
+from clmatcap.conventions import Disk, disk_mask, disk_uv
 
 # Anti-aliased and outlined rims are 1-3 px wide whatever the image size.
 RIM_BAND_PX = 3.0
@@ -158,15 +158,6 @@ def _blend_ratios(lum: np.ndarray, disk: Disk):
     return jj, ii, depth[jj, ii], ratios
 
 
-def _window_min(padded: np.ndarray, ys: np.ndarray, xs: np.ndarray, size: int) -> np.ndarray:
-    """Minimum of the size × size window centred on each (ys, xs) of an image padded by size // 2."""
-    out = np.full(ys.shape, np.inf, dtype=padded.dtype)
-    for dy in range(size):
-        for dx in range(size):
-            np.minimum(out, padded[ys + dy, xs + dx], out=out)
-    return out
-
-
 def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> tuple[np.ndarray, int]:
     """The erosion's sources, and how many pixels were specks.
 
@@ -177,29 +168,17 @@ def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> tu
     one, so the erosion half of the closing runs only where the dilation
     leaves a pixel that dark (few pixels on smooth shading).
     """
+    from clmatcap.loops import speck_closing  # numba: imported where first needed
+
     mask = disk_mask(disk)
     ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
     box = (slice(ys[0], ys[-1] + 1), slice(xs[0], xs[-1] + 1))  # the disk's bounding box
     inside = mask[box]
     out = np.array(values, dtype=np.float32)
-    size, half = int(SPECK_PX), int(SPECK_PX) // 2
     specks = np.zeros(mask.shape, bool)
+    factor = np.float32(1.0 - SPECK_CONTRAST)  # a float32 product, as numpy takes it for float32 values
     for c in range(values.shape[2]):
-        v = out[box + (c,)]
-        grown = window_reduce(np.where(inside, v, -np.inf), np.maximum, size, cval=-np.inf)
-        dark = inside & (v < (1.0 - SPECK_CONTRAST) * grown)
-        jj, ii = np.nonzero(dark)
-        if jj.size == 0:
-            continue
-        grown = np.where(inside, grown, np.inf)
-        if jj.size > inside.size // 8:
-            closed = window_reduce(grown, np.minimum, size, cval=np.inf)[jj, ii]
-        else:
-            closed = _window_min(np.pad(grown, half, constant_values=np.inf), jj, ii, size)
-        hit = v[jj, ii] < (1.0 - SPECK_CONTRAST) * closed
-        jj, ii = jj[hit], ii[hit]
-        v[jj, ii] = closed[hit]
-        specks[box][jj, ii] = True
+        speck_closing(out[box + (c,)], inside, int(SPECK_PX) // 2, factor, specks[box])
     bad = ~mask | untrusted
     out[bad] = np.inf
     return out, int(np.count_nonzero(specks & ~bad))
