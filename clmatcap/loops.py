@@ -362,9 +362,32 @@ def speck_closing(v, inside, half, factor, specks):
                 specks[y, x] = True
 
 
+@compiled
+def fill_clipped(box, unknown, values, lo, hi):
+    """box[unknown] = np.clip(values, lo, hi) for a (H, W, C) box of any strides, values (M, C)
+    in the row-major order of the unknown texels and bounds (C,): numpy's clip of each value,
+    NaN kept (max(x, lo), then min(·, hi), each keeping x where it is NaN and taking the bound
+    unless x is strictly past it), written in one pass."""
+    h, w, nc = box.shape
+    k = 0
+    for y in range(h):
+        for x in range(w):
+            if not unknown[y, x]:
+                continue
+            for c in range(nc):
+                t = values[k, c]
+                if not np.isnan(t):
+                    t = t if t > lo[c] else lo[c]
+                if not np.isnan(t):
+                    t = t if t < hi[c] else hi[c]
+                box[y, x, c] = t
+            k += 1
+
+
 __all__ = [
     "bilinear_taps",
     "compiled",
+    "fill_clipped",
     "ransac_scores",
     "ray_taps",
     "roi_features",

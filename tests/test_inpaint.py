@@ -306,3 +306,24 @@ def test_overwrite_fills_the_callers_map_in_place_with_the_same_values(front_onl
     in_place = inpaint_blind_spot(pmap, known, size=size, overwrite=True)
     assert in_place is pmap
     np.testing.assert_array_equal(in_place, copied)
+
+
+def test_the_compiled_clipped_fill_is_numpys():
+    """loops.fill_clipped writes box[unknown] = np.clip(values, lo, hi) in one pass: the same
+    bits, NaN and the sign of zero included, into a strided half of a map."""
+    from clmatcap.loops import fill_clipped
+
+    rng = np.random.default_rng(3)
+    choices = np.float32([0.0, -0.0, 0.5, 1.0, 2.0, np.nan, -1.0, 0.25])
+    for _ in range(100):
+        h, w = rng.integers(1, 30, size=2)
+        expected = np.zeros((h, 2 * w, 3), np.float32)
+        got = expected.copy()
+        unknown = rng.uniform(size=(h, w)) < 0.5
+        values = rng.choice(choices, size=(int(unknown.sum()), 3)).astype(np.float32)
+        lo = rng.choice(np.float32([0.0, -0.0, 0.25, -1.0]), size=3).astype(np.float32)
+        hi = np.maximum(lo, rng.choice(np.float32([0.0, -0.0, 0.5, 1.0]), size=3)).astype(np.float32)
+        expected[:, w:][unknown] = np.clip(values, lo, hi)
+        fill_clipped(got[:, w:], unknown, values, lo, hi)
+        assert np.array_equal(got, expected, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(expected))

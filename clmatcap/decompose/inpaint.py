@@ -755,8 +755,11 @@ def inpaint_blind_spot(
         else:
             raise ValueError(f"inpaint method must be auto, disc or poisson, got {method!r}")
         # The ring's values are float32 texels, so clipping in float32 clips exactly as in float64.
+        from clmatcap.loops import fill_clipped  # numba: imported where first needed
+
         ring = box[ring_mask]
-        box[unknown] = np.clip(values, ring.min(axis=0), ring.max(axis=0), out=values)
+        values = values.astype(box.dtype, copy=False)
+        fill_clipped(box, unknown, values, ring.min(axis=0), ring.max(axis=0))
     front_unknown = ~known[:, :size]
     if front_unknown.any():
         # The texel's direction, projected onto the back paraboloid whatever its sign of z
