@@ -289,7 +289,7 @@ def test_the_ray_samples_are_the_numpy_bilinear_taps(shape):
     rng = np.random.default_rng(shape[0] * 31 + shape[1])
     planes = [rng.uniform(0, 4, size=shape).astype(np.float32) for _ in range(3)]
     h, w = shape
-    rays = disk_module._Rays(planes)
+    rays = disk_module._Rays(np.stack(planes))
     for cx, cy in ((w / 2, h / 2), (0.0, h + 0.3), (w * 0.9, 0.2)):
         radii = np.linspace(0.0, 1.5 * max(h, w), 37)
         t = rng.uniform(0, 2 * np.pi, size=29)

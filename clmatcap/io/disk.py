@@ -298,8 +298,9 @@ def _row_median(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 class _Rays:
     """Samples of full-resolution planes along rays through a circle's centre."""
 
-    def __init__(self, planes: list[np.ndarray]):
-        self.planes = np.stack([np.asarray(p, dtype=np.float32) for p in planes])
+    def __init__(self, planes: np.ndarray):
+        """``planes`` (P, H, W) float32, taken as it is (no copy of a full-resolution image)."""
+        self.planes = np.ascontiguousarray(planes, dtype=np.float32)
         self.h, self.w = self.planes.shape[1:]
 
     def sample(self, cx: float, cy: float, radii: np.ndarray, t: np.ndarray):
@@ -626,7 +627,7 @@ def detect_disk(  # noqa: C901
         fg = ~_border_connected(a_c <= 0.5)
         if fg.any() and not fg.all():
             x, y = _alpha_points(a_c)
-            rays = _Rays([a])
+            rays = _Rays(a[None])
             circle = _fit_and_polish(
                 x * scale,
                 y * scale,
@@ -650,7 +651,7 @@ def detect_disk(  # noqa: C901
             reasons.append("alpha: no edge at 0.5")
         warning = f"alpha does not outline a disk ({reasons[-1]}); the colours are used instead"
 
-    planes_full = [np.ascontiguousarray(rgb[:, :, c], dtype=np.float32) for c in range(3)]
+    planes_full = np.ascontiguousarray(np.moveaxis(rgb, 2, 0), dtype=np.float32)  # (3, H, W), one copy
     linear = [_downsample(p, scale) for p in planes_full]
     planes = [_encode(p) for p in linear]
     colours, colours_lin, taus = _corner_colours(planes, linear)
