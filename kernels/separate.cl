@@ -19,7 +19,7 @@
  *  - block_stats / group_stats / block_boxes / block_candidates /
  *    dilate_blocks: exact branch and bound over BLOCK x BLOCK blocks of
  *    pixels (and 4 x 4 super-blocks of blocks, 4 x 4 hyper-blocks of
- *    super-blocks).  Each block has a cone (centre c, angle beta) bounding
+ *    super-blocks, giga-blocks of hyper-blocks).  Each block has a cone (centre c, angle beta) bounding
  *    its normals and per-channel extreme values, so for a query block T and
  *    a source block N the value any pair can reach is bounded by the extreme
  *    value and the smallest possible angle between the cones.  A bound every
@@ -119,77 +119,31 @@ inline int may_beat(float e, float cc, float b)
     return e * cc > b * (1.0f - 1e-6f);
 }
 
+/* Whether any lane of m is set; |x| lane by lane (the built-ins are out-of-line calls in PoCL). */
+inline int any16(int16 m)
+{
+    int8 a = m.lo | m.hi;
+    int4 b = a.lo | a.hi;
+    int2 c = b.lo | b.hi;
+    return (c.x | c.y) != 0;
+}
+
+inline float16 abs16(float16 x) { return x < 0.0f ? -x : x; }
+
 /* Cones: cone[k] = (centre xyz, angle) with the angle's cosine and sine in
  * cone_cs[k].  ext[c * K + k] is the largest value of channel c in block k,
  * at the pixel of normal ext_n[c * K + k]; own[c * K + k] is its smallest,
  * which every pixel of the block reaches through itself.  Super-blocks (4 x 4
  * blocks) have the same, plus the block holding their extreme (sbest) and
  * their blocks sstart[s] .. sstart[s + 1] - 1; hyper-blocks (4 x 4
- * super-blocks) likewise, with their super-blocks hstart[h] .. hstart[h + 1] - 1.
- * The descent goes hyper-block, super-block, block, so a query block looks at
- * a few hundred groups instead of every super-block. */
+ * super-blocks) likewise, with their super-blocks hstart[h] .. hstart[h + 1] - 1,
+ * and giga-blocks (a side that grows with the disk) with their hyper-blocks
+ * gstart[g] .. gstart[g + 1] - 1.  The descent goes giga-, hyper-, super-block,
+ * block, so a query block looks at a few hundred groups instead of every
+ * super-block (with three levels, a 4096² disk's hyper-blocks held 121
+ * super-blocks each, and most of the tests were theirs). */
 
 #define CONE_DOT(a, b) ((a).x * (b).x + (a).y * (b).y + (a).z * (b).z)
-
-/* Whether block k (box, largest value e) may beat, somewhere in the query
- * cone (centre ct; chord: how far a unit normal in it can be from ct), the
- * incumbent point o = w_q n_q of value ow that every pixel of the query block
- * has evaluated (block_incumbents).  The block cannot if its box's support
- * less o . n stays below 0 over the cone: all its points lie under the
- * incumbent's tangent plane there.  Near the incumbent the box is small and
- * so is this bound, so the test is second order in the block's size where
- * the cone test is first order.  The margin covers the float32 rounding of
- * the products on both sides; anything not finite (an infinite block or
- * incumbent, an overflow) keeps the block. */
-inline int beats_incumbent(__global const float4 *box, float e, float3 o, float ow, float4 ct, float chord)
-{
-    if (!(e < INF_F) || !(ow < INF_F)) return 1;
-    /* f(n) = (c - o) . n + sum_i h_i |a_i . n| at the cone's centre, plus its Lipschitz
-     * constant |c - o| + sum_i h_i times the largest distance of a unit n in the cone from it */
-    const float4 c = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
-    const float3 d = (float3)(c.x, c.y, c.z) - o;
-    const float f = CONE_DOT(d, ct) + a1.w * __builtin_fabsf(CONE_DOT(a1, ct))
-        + a2.w * __builtin_fabsf(CONE_DOT(a2, ct)) + a3.w * __builtin_fabsf(CONE_DOT(a3, ct));
-    const float lip = sqrt_f(CONE_DOT(d, d)) + a1.w + a2.w + a3.w;
-    return !(f + chord * lip <= -1e-5f * (e + ow));
-}
-
-/* One work item per query block T: the bound b_c that all its pixels reach
- * (and the block k_c that gives it), then the source blocks that may beat
- * it, found by descending from the super-blocks; the bound tightens as the
- * descent meets blocks whose extreme pixel every pixel of T reaches.  They
- * are listed in T's slab candidates[(T - t0) * cap ...] (query blocks t0 ..
- * t0 + nquery - 1 run in one launch), T and the final k_c first
- * so that the evaluation starts from a good bound; count[T] says how many
- * there are, even past cap (the caller then runs it again with a larger cap).
- * A block or super-block is also dropped when it cannot beat T's incumbent
- * in any channel it might beat the bound in (beats_incumbent). */
-/* The bound every pixel of the query block (cone ct, cst) reaches through
- * group g's extreme pixel, per channel, raising b_c (and its block k_c). */
-#define REACH_GROUP(gext_, gext_n_, gbest_, count_, g, set_k) { \
-    const float r0 = reachable(gext_[g], cos_farthest(CONE_DOT(ct, gext_n_[g]), cst.x, cst.y)); \
-    const float r1 = reachable(gext_[count_ + g], cos_farthest(CONE_DOT(ct, gext_n_[count_ + g]), cst.x, cst.y)); \
-    const float r2 = reachable(gext_[2 * count_ + g], cos_farthest(CONE_DOT(ct, gext_n_[2 * count_ + g]), cst.x, cst.y)); \
-    if (r0 > b0) { b0 = r0; if (set_k) k0 = gbest_[g]; } \
-    if (r1 > b1) { b1 = r1; if (set_k) k1 = gbest_[count_ + g]; } \
-    if (r2 > b2) { b2 = r2; if (set_k) k2 = gbest_[2 * count_ + g]; } }
-
-/* May some pixel of group or block g (cones gcone_, gcs_; channel maxima
- * gext_, boxes gbox_ of count_ each) beat, in some channel, both the bound
- * b_c that every pixel of T reaches and T's incumbent o_c (beats_incumbent)? */
-#define MAY_WIN(gcone_, gcs_, gext_, gbox_, count_, g) \
-    may_win(cos_closest(CONE_DOT(ct, gcone_[g]), cst.x, cst.y, gcs_[g].x, gcs_[g].y), \
-            gext_[g], gext_[count_ + g], gext_[2 * count_ + g], gbox_ + 4 * (g), gbox_ + 4 * (count_ + g), \
-            gbox_ + 4 * (2 * count_ + g), b0, b1, b2, o0, o1, o2, ow0, ow1, ow2, ct, chord)
-
-inline int may_win(float cc, float e0, float e1, float e2, __global const float4 *box0,
-                   __global const float4 *box1, __global const float4 *box2, float b0, float b1, float b2,
-                   float3 o0, float3 o1, float3 o2, float ow0, float ow1, float ow2, float4 ct, float chord)
-{
-    return (may_beat(e0, cc, b0) && beats_incumbent(box0, e0, o0, ow0, ct, chord))
-        || (may_beat(e1, cc, b1) && beats_incumbent(box1, e1, o1, ow1, ct, chord))
-        || (may_beat(e2, cc, b2) && beats_incumbent(box2, e2, o2, ow2, ct, chord));
-}
 
 /* May some pixel of a group (cone gc, gcs; channel maxima e0..e2) beat the bounds? */
 inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
@@ -212,7 +166,7 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
 /* One work item per block t: per channel, a source pixel that does well at
  * the block's middle pixel p, incumbent[c * nblocks + t]: the best of the
  * block's own pixels, of the extreme pixel of each super-block in the
- * hyper-blocks that may beat those, and of the pixels of the blocks holding
+ * hyper-blocks (of the giga-blocks) that may beat those, and of the pixels of the blocks holding
  * the best of them.  It is a real pair, not always
  * the winner; block_candidates drops the blocks that cannot beat it
  * (beats_incumbent) and dilate_blocks starts every lane from it, so a
@@ -220,12 +174,14 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
  * bound for p, or climbing to the neighbouring blocks, found better ones
  * but cost more than the shorter lists saved. */
 __kernel void block_incumbents(const int n, const int nblocks, const int nsupers, const int nhypers,
-                               __global const float *nx, __global const float *ny,
+                               const int ngigas, __global const float *nx, __global const float *ny,
                                __global const float *nz, __global const float *w,
                                __global const int *pixels, __global const float *sext,
                                __global const float4 *sext_n, __global const int *sbest,
                                __global const float4 *hcone, __global const float2 *hcone_cs,
                                __global const float *hext, __global const int *hstart,
+                               __global const float4 *gcone, __global const float2 *gcone_cs,
+                               __global const float *gext, __global const int *gstart,
                                __global const int *ext_q, __global int *incumbent)
 {
     const int t = get_global_id(0);
@@ -238,7 +194,11 @@ __kernel void block_incumbents(const int n, const int nblocks, const int nsupers
     /* the super-blocks of the hyper-blocks whose cone bound may beat the bests (every
      * super-block would cost the number of blocks times that of super-blocks) */
     const float2 point = (float2)(1.0f, 0.0f);   /* p as a cone of angle 0 */
-    for (int h = 0; h < nhypers; ++h) {
+    for (int g = 0; g < ngigas; ++g) {
+      if (!group_may_beat(p, point, gcone[g], gcone_cs[g], gext[g], gext[ngigas + g], gext[2 * ngigas + g],
+                          b0, b1, b2))
+          continue;
+      for (int h = gstart[g]; h < gstart[g + 1]; ++h) {
         if (!group_may_beat(p, point, hcone[h], hcone_cs[h], hext[h], hext[nhypers + h], hext[2 * nhypers + h],
                             b0, b1, b2))
             continue;
@@ -250,6 +210,7 @@ __kernel void block_incumbents(const int n, const int nblocks, const int nsupers
             if (v1 > b1) { b1 = v1; q1 = ext_q[nblocks + sbest[nsupers + s]]; }
             if (v2 > b2) { b2 = v2; q2 = ext_q[2 * nblocks + sbest[2 * nsupers + s]]; }
         }
+      }
     }
     const int k0 = q0 / SLOTS, k1 = q1 / SLOTS, k2 = q2 / SLOTS;
     if (k0 != t) INCUMBENT_EVAL(k0)
@@ -260,8 +221,113 @@ __kernel void block_incumbents(const int n, const int nblocks, const int nsupers
     incumbent[2 * nblocks + t] = q2;
 }
 
-__kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers,
-                               const int t0, const int nquery, const int cap,
+/* ------------------------------------------------ candidate lists, in packets
+ *
+ * One work item per query super-block: its blocks T (up to SUPER_BLOCKS, one
+ * per lane of 16-wide vectors) descend the tree together.  Each lane keeps
+ * its own bounds, incumbents and list and takes exactly the tests a block
+ * descending alone would (a group a lane has ruled out is not tested for it
+ * below), but a group's cone, maxima and boxes are loaded once for all the
+ * lanes and tested for all of them in one vector expression: neighbouring
+ * blocks rule in and out nearly the same groups.
+ *
+ * Per lane T: the bound b_c that all its pixels reach (and the block k_c that
+ * gives it), then the source blocks that may beat it, found by descending
+ * from the giga-blocks; the bound tightens as the descent meets groups and
+ * blocks whose extreme pixel every pixel of T reaches.  They are listed in
+ * T's slab candidates[(T - t0) * cap ...] (t0: the first block of the
+ * launch), T and the final k_c first so that the evaluation starts from a
+ * good bound; count[T] says how many there are, even past cap (the caller
+ * then runs it again with a larger cap).  A group or block is also dropped
+ * when it cannot beat T's incumbent in any channel it might beat the bound in
+ * (beats_incumbent). */
+#define SUPER_BLOCKS 16
+
+/* 16-lane forms of cos_closest, cos_farthest, reachable and may_beat: the same expressions */
+inline float16 cos_closest16(float16 ca, float16 cb1, float16 sb1, float cb2, float sb2)
+{
+    const float16 cb = cb1 * cb2 - sb1 * sb2;
+    const float16 sb = sb1 * cb2 + cb1 * sb2;
+    const float16 s2 = 1.0f - ca * ca;
+    const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
+    return select(ca * cb + sa * sb, (float16)(1.0f), (sb < 0.0f) | (ca >= cb));
+}
+
+inline float16 cos_farthest16(float16 ca, float16 cb, float16 sb)
+{
+    const float16 s2 = 1.0f - ca * ca;
+    const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
+    return ca * cb - sa * sb;
+}
+
+inline float16 reachable16(float e, float16 cf) { return cf > 0.0f ? e * cf : (float16)(0.0f); }
+
+inline int16 may_beat16(float e, float16 cc, float16 b) { return e * cc > b * (1.0f - 1e-6f); }
+
+/* A lane's query cone (centre, cos and sin of its angle, chord) and, per channel c,
+ * its bound b_c and incumbent point o_c of value ow_c. */
+typedef struct {
+    float16 x, y, z, cs, sn, chord;
+    float16 b[3], ox[3], oy[3], oz[3], ow[3];
+} Lanes;
+
+/* The lanes whose query block group or block k (box, largest value e) may beat, somewhere
+ * in the lane's query cone (centre ct; chord: how far a unit normal in it can be from ct),
+ * at the incumbent point o = w_q n_q of value ow (channel c) that every pixel of the
+ * query block has evaluated (block_incumbents).  The block cannot if its box's support
+ * less o . n stays below 0 over the cone: all its points lie under the
+ * incumbent's tangent plane there.  Near the incumbent the box is small and
+ * so is this bound, so the test is second order in the block's size where
+ * the cone test is first order.  The margin covers the float32 rounding of
+ * the products on both sides; anything not finite (an infinite block or
+ * incumbent, an overflow) keeps the block. */
+inline int16 beats_incumbent16(__global const float4 *box, float e, const Lanes *l, int c)
+{
+    if (!(e < INF_F)) return (int16)(-1);
+    const float4 k = box[0], a1 = box[1], a2 = box[2], a3 = box[3];
+    const float16 dx = k.x - l->ox[c], dy = k.y - l->oy[c], dz = k.z - l->oz[c];
+    const float16 f = (dx * l->x + dy * l->y + dz * l->z) + a1.w * abs16(a1.x * l->x + a1.y * l->y + a1.z * l->z)
+        + a2.w * abs16(a2.x * l->x + a2.y * l->y + a2.z * l->z) + a3.w * abs16(a3.x * l->x + a3.y * l->y + a3.z * l->z);
+    const float16 lip = sqrt(dx * dx + dy * dy + dz * dz) + a1.w + a2.w + a3.w;
+    return !(f + l->chord * lip <= -1e-5f * (e + l->ow[c])) | !(l->ow[c] < INF_F);
+}
+
+/* The lanes of `live` that may beat, in some channel, both their bound and their incumbent
+ * through group or block g (cone gcone_[g], maxima gext_, boxes gbox_ of count_ each). */
+#define MAY_WIN16(live, gcone_, gcs_, gext_, gbox_, count_, g) \
+    may_win16(live, &l, gcone_[g], gcs_[g], gext_ + (g), gbox_ + 4 * (g), count_)
+
+inline int16 may_win16(int16 live, const Lanes *l, float4 gc, float2 gcs, __global const float *ext,
+                       __global const float4 *box, int count)
+{
+    const float16 cc = cos_closest16(l->x * gc.x + l->y * gc.y + l->z * gc.z, l->cs, l->sn, gcs.x, gcs.y);
+    int16 win = (int16)(0);
+    for (int c = 0; c < 3; ++c) {
+        const float e = ext[c * count];
+        const int16 m = live & ~win & may_beat16(e, cc, l->b[c]);
+        if (any16(m))
+            win |= m & beats_incumbent16(box + 4 * c * count, e, l, c);
+    }
+    return win;
+}
+
+/* Lanes of `live` whose bound the extreme pixel of group or block g raises: b_c goes up
+ * there and best_c takes `value` (an expression that may use the channel c) there; elsewhere
+ * best_c keeps its value, or becomes -1 with `fresh`. */
+#define REACH16(live, gext_, gext_n_, count_, g, best, value, fresh) \
+    for (int c = 0; c < 3; ++c) { \
+        const float4 n_ = gext_n_[c * (count_) + (g)]; \
+        const float16 r_ = reachable16(gext_[c * (count_) + (g)], \
+                                       cos_farthest16(l.x * n_.x + l.y * n_.y + l.z * n_.z, l.cs, l.sn)); \
+        const int16 up_ = (live) & (r_ > l.b[c]); \
+        l.b[c] = select(l.b[c], r_, up_); \
+        best[c] = select((fresh) ? (int16)(-1) : best[c], (value), up_); \
+    }
+
+inline int lane(int16 v, int j) { int a[16]; vstore16(v, 0, a); return a[j]; }
+
+__kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers, const int ngigas,
+                               const int s0, const int nquery, const int t0, const int cap,
                                __global const float4 *cone, __global const float2 *cone_cs,
                                __global const float *ext, __global const float4 *ext_n,
                                __global const float *own,
@@ -275,81 +341,125 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
                                __global const float *nz, __global const float *w,
                                __global const float4 *box, __global const int *incumbent,
                                __global const float4 *sbox, __global const float4 *hbox,
+                               __global const float4 *gcone, __global const float2 *gcone_cs,
+                               __global const float *gext, __global const float4 *gext_n,
+                               __global const int *gbest, __global const int *gstart,
+                               __global const float4 *gbox,
                                __global int *count, __global int *candidates)
 {
     const int i = get_global_id(0);
     if (i >= nquery) return;
-    const int t = t0 + i;
-    const float4 ct = cone[t];
-    const float2 cst = cone_cs[t];
-    float b0 = own[t], b1 = own[nblocks + t], b2 = own[2 * nblocks + t];
-    int k0 = t, k1 = t, k2 = t;
-    /* each channel's incumbent point w_q n_q (block_incumbents) */
-    const int i0 = incumbent[t], i1 = incumbent[nblocks + t], i2 = incumbent[2 * nblocks + t];
-    const float3 o0 = w[i0] * (float3)(nx[i0], ny[i0], nz[i0]);
-    const float3 o1 = w[npix + i1] * (float3)(nx[i1], ny[i1], nz[i1]);
-    const float3 o2 = w[2 * npix + i2] * (float3)(nx[i2], ny[i2], nz[i2]);
-    const float ow0 = w[i0], ow1 = w[npix + i1], ow2 = w[2 * npix + i2];
-    /* the largest distance of a unit normal in T's cone from its centre, rounded up */
-    const float chord = sqrt_f(2.0f * (1.0f - cst.x)) * (1.0f + 1e-5f) + 1e-6f;
-    for (int h = 0; h < nhypers; ++h)
-        REACH_GROUP(hext, hext_n, hbest, nhypers, h, 1)
-    const int base = i * cap, limit = base + cap;
-    int n = base;
-    /* the seeds come first, without repeats */
-    const int seed[4] = {t, k0, k1, k2};
-    for (int i = 0; i < 4; ++i) {
-        int seen = 0;
-        for (int j = 0; j < i; ++j) seen |= seed[j] == seed[i];
-        if (!seen) { if (n < limit) candidates[n] = seed[i]; ++n; }
+    const int first = sstart[s0 + i], lanes = sstart[s0 + i + 1] - first;
+    /* lane j holds block first + j; lanes past the super-block's blocks repeat its last and stay off */
+    int tl[16];
+    float a[6][16], b[3][16], o[4][3][16];
+    for (int j = 0; j < 16; ++j) {
+        const int t = first + (j < lanes ? j : lanes - 1);
+        tl[j] = t;
+        const float4 ct = cone[t];
+        const float2 cst = cone_cs[t];
+        a[0][j] = ct.x; a[1][j] = ct.y; a[2][j] = ct.z; a[3][j] = cst.x; a[4][j] = cst.y;
+        /* the largest distance of a unit normal in T's cone from its centre, rounded up */
+        a[5][j] = sqrt_f(2.0f * (1.0f - cst.x)) * (1.0f + 1e-5f) + 1e-6f;
+        for (int c = 0; c < 3; ++c) {
+            const int q = incumbent[c * nblocks + t];
+            const float v = w[c * npix + q];
+            b[c][j] = own[c * nblocks + t];
+            o[0][c][j] = v * nx[q]; o[1][c][j] = v * ny[q]; o[2][c][j] = v * nz[q]; o[3][c][j] = v;
+        }
     }
-    const int nseeds = n - base;
-    int p0 = -1, p1 = -1, p2 = -1;   /* list positions of better blocks met in the descent */
-    for (int h = 0; h < nhypers; ++h) {
-      if (!MAY_WIN(hcone, hcone_cs, hext, hbox, nhypers, h))
+    Lanes l;
+    l.x = vload16(0, a[0]); l.y = vload16(0, a[1]); l.z = vload16(0, a[2]);
+    l.cs = vload16(0, a[3]); l.sn = vload16(0, a[4]); l.chord = vload16(0, a[5]);
+    for (int c = 0; c < 3; ++c) {
+        l.b[c] = vload16(0, b[c]);
+        l.ox[c] = vload16(0, o[0][c]); l.oy[c] = vload16(0, o[1][c]); l.oz[c] = vload16(0, o[2][c]);
+        l.ow[c] = vload16(0, o[3][c]);
+    }
+    const int16 on = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15) < lanes;
+    const int16 self = vload16(0, tl);
+    int16 k[3] = {self, self, self};
+    for (int g = 0; g < ngigas; ++g)
+        REACH16(on, gext, gext_n, ngigas, g, k, (int16)(gbest[c * ngigas + g]), 0)
+    /* the seeds come first, without repeats */
+    int n[16], nseeds[16], seed[4][16];
+    for (int j = 0; j < lanes; ++j) {
+        const int base = (tl[j] - t0) * cap;
+        seed[0][j] = tl[j];
+        seed[1][j] = lane(k[0], j); seed[2][j] = lane(k[1], j); seed[3][j] = lane(k[2], j);
+        n[j] = 0;
+        for (int s = 0; s < 4; ++s) {
+            int seen = 0;
+            for (int r = 0; r < s; ++r) seen |= seed[r][j] == seed[s][j];
+            if (!seen) { if (n[j] < cap) candidates[base + n[j]] = seed[s][j]; ++n[j]; }
+        }
+        nseeds[j] = n[j];
+    }
+    int16 p[3] = {(int16)(-1), (int16)(-1), (int16)(-1)};   /* list positions of better blocks met in the descent */
+    for (int g = 0; g < ngigas; ++g) {
+     const int16 live_g = MAY_WIN16(on, gcone, gcone_cs, gext, gbox, ngigas, g);
+     if (!any16(live_g))
+         continue;
+     for (int h = gstart[g]; h < gstart[g + 1]; ++h) {
+      const int16 live_h = MAY_WIN16(live_g, hcone, hcone_cs, hext, hbox, nhypers, h);
+      if (!any16(live_h))
           continue;
+      /* its best block lets every pixel of T reach this; that block (and the
+       * super-block holding it) is kept below whatever the tests say */
+      int16 j[3];
+      REACH16(live_h, hext, hext_n, nhypers, h, j, (int16)(hbest[c * nhypers + h]), 1)
       for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
-        if (!MAY_WIN(scone, scone_cs, sext, sbox, nsupers, s))
+        const int from = sstart[s], to = sstart[s + 1];
+        const int16 holds = live_h & (((j[0] >= from) & (j[0] < to)) | ((j[1] >= from) & (j[1] < to))
+                                      | ((j[2] >= from) & (j[2] < to)));
+        const int16 live_s = holds | MAY_WIN16(live_h & ~holds, scone, scone_cs, sext, sbox, nsupers, s);
+        if (!any16(live_s))
             continue;
-        /* its best block lets every pixel of T reach this; that block is kept
-         * below whatever the test says (an infinite bound beats nothing) */
-        const float before0 = b0, before1 = b1, before2 = b2;
-        REACH_GROUP(sext, sext_n, sbest, nsupers, s, 0)
-        const int q0 = b0 > before0 ? sbest[s] : -1;
-        const int q1 = b1 > before1 ? sbest[nsupers + s] : -1;
-        const int q2 = b2 > before2 ? sbest[2 * nsupers + s] : -1;
-        for (int k = sstart[s]; k < sstart[s + 1]; ++k) {
-            if (k == seed[0] || k == seed[1] || k == seed[2] || k == seed[3]) continue;
-            if (!(k == q0 || k == q1 || k == q2 || MAY_WIN(cone, cone_cs, ext, box, nblocks, k)))
+        /* likewise for the super-block's best block (an infinite bound beats nothing) */
+        int16 q[3];
+        REACH16(live_s, sext, sext_n, nsupers, s, q, (int16)(sbest[c * nsupers + s]), 1)
+        for (int kk = from; kk < to; ++kk) {
+            const int16 seeded = (self == kk) | (k[0] == kk) | (k[1] == kk) | (k[2] == kk);
+            const int16 forced = (q[0] == kk) | (q[1] == kk) | (q[2] == kk) | (j[0] == kk) | (j[1] == kk) | (j[2] == kk);
+            const int16 test = live_s & ~seeded & ~forced;
+            const int16 kept = (live_s & ~seeded & forced)
+                | (any16(test) ? MAY_WIN16(test, cone, cone_cs, ext, box, nblocks, kk) : (int16)(0));
+            if (!any16(kept))
                 continue;
-            if (n < limit) candidates[n] = k;
-            ++n;
+            int at[16], keep[16];
+            vstore16(kept, 0, keep);
+            for (int m = 0; m < lanes; ++m) {
+                at[m] = n[m];
+                if (keep[m]) { if (n[m] < cap) candidates[(tl[m] - t0) * cap + n[m]] = kk; ++n[m]; }
+            }
             /* a kept block may raise the bound every pixel of T reaches */
-            const float r0 = reachable(ext[k], cos_farthest(CONE_DOT(ct, ext_n[k]), cst.x, cst.y));
-            const float r1 = reachable(ext[nblocks + k], cos_farthest(CONE_DOT(ct, ext_n[nblocks + k]), cst.x, cst.y));
-            const float r2 = reachable(ext[2 * nblocks + k], cos_farthest(CONE_DOT(ct, ext_n[2 * nblocks + k]), cst.x, cst.y));
-            if (r0 > b0) { b0 = r0; p0 = n - 1; }
-            if (r1 > b1) { b1 = r1; p1 = n - 1; }
-            if (r2 > b2) { b2 = r2; p2 = n - 1; }
+            const int16 pos = vload16(0, at);
+            REACH16(kept, ext, ext_n, nblocks, kk, p, pos, 0)
         }
       }
+     }
     }
-    count[t] = n - base;
-    if (n > limit) return;
-    /* move the blocks that gave the final bounds right after the seeds */
-    int pos[3] = {p0, p1, p2};
-    int front = base + nseeds;
-    for (int i = 0; i < 3; ++i) {
-        const int p = pos[i];
-        if (p < front) continue;                 /* none, or already moved */
-        const int tmp = candidates[front];
-        candidates[front] = candidates[p];
-        candidates[p] = tmp;
-        for (int j = i + 1; j < 3; ++j) {
-            if (pos[j] == p) pos[j] = -1;        /* the same block, now in front */
-            else if (pos[j] == front) pos[j] = p; /* the displaced block moved to p */
+    /* per lane: move the blocks that gave the final bounds right after the seeds */
+    int pl[3][16];
+    for (int c = 0; c < 3; ++c) vstore16(p[c], 0, pl[c]);
+    for (int m = 0; m < lanes; ++m) {
+        count[tl[m]] = n[m];
+        if (n[m] > cap) continue;
+        const int base = (tl[m] - t0) * cap;
+        int pos[3] = {pl[0][m], pl[1][m], pl[2][m]};
+        int front = nseeds[m];
+        for (int c = 0; c < 3; ++c) {
+            const int at = pos[c];
+            if (at < front) continue;                 /* none, or already moved */
+            const int tmp = candidates[base + front];
+            candidates[base + front] = candidates[base + at];
+            candidates[base + at] = tmp;
+            for (int d = c + 1; d < 3; ++d) {
+                if (pos[d] == at) pos[d] = -1;        /* the same block, now in front */
+                else if (pos[d] == front) pos[d] = at; /* the displaced block moved to at */
+            }
+            ++front;
         }
-        ++front;
     }
 }
 
@@ -383,16 +493,6 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
  * lists sit at candidates[(t - t0) * cap ...].  work[2t], work[2t + 1]: how
  * many source blocks the lane test saw and how many were evaluated. */
 #define MAX16(r, t) r = (t) > r ? (t) : r
-
-inline int any16(int16 m)
-{
-    int8 a = m.lo | m.hi;
-    int4 b = a.lo | a.hi;
-    int2 c = b.lo | b.hi;
-    return (c.x | c.y) != 0;
-}
-
-inline float16 abs16(float16 x) { return x < 0.0f ? -x : x; }
 
 /* Lanes whose pixel the box (c, a1, a2, a3; h_i in the axes' w) may lift above b. */
 inline int16 box_gains16(float16 px, float16 py, float16 pz, __global const float4 *box, float16 b)

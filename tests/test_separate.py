@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from clmatcap.conventions import Disk, disk_normals
+from clmatcap.decompose import blocks
 from clmatcap.decompose import separate as sep
-from clmatcap.decompose.blocks import BLOCK_SIDES, SUPER, hyper_side
+from clmatcap.decompose.blocks import BLOCK_SIDES, HYPER, SUPER, giga_side
 from clmatcap.decompose.separate import disk_geometry, separate
 from clmatcap.opencl.device import get_program
 
@@ -163,21 +164,27 @@ def test_geometry_layout_is_a_permutation_of_the_disk():
     hyper_of = np.repeat(np.arange(geo.nhypers), np.diff(geo.hstart))
     gap = np.arccos(np.clip(np.einsum("ki,ki->k", geo.scone[:, :3], geo.hcone[hyper_of, :3]), -1, 1))
     assert (gap + geo.scone[:, 3] <= geo.hcone[hyper_of, 3] + 1e-5).all()
-    assert geo.hstart[-1] == geo.nsupers and geo.sstart[-1] == geo.nblocks
+    # and every hyper-block cone inside its giga-block's cone
+    giga_of = np.repeat(np.arange(geo.ngigas), np.diff(geo.gstart))
+    gap = np.arccos(np.clip(np.einsum("ki,ki->k", geo.hcone[:, :3], geo.gcone[giga_of, :3]), -1, 1))
+    assert (gap + geo.hcone[:, 3] <= geo.gcone[giga_of, 3] + 1e-5).all()
+    assert geo.gstart[-1] == geo.nhypers and geo.hstart[-1] == geo.nsupers and geo.sstart[-1] == geo.nblocks
 
 
 def _lexsorted_layout(disk: Disk, block: int) -> tuple[np.ndarray, ...]:
-    """The block-major pixel order by a sort of the pixels on all five keys (what the layout's
-    counting sort must reproduce): rows, columns, and each block's super- and hyper-block."""
+    """The block-major pixel order by a sort of the pixels on all six keys (what the layout's
+    counting sort must reproduce): rows, columns, and each block's super-, hyper- and giga-block."""
     _, mask = disk_normals(disk)
     rows, cols = np.nonzero(mask)
     bx, by = (cols - cols.min()) // block, (rows - rows.min()) // block
     block_id = by * (bx.max() + 1) + bx
     sx, sy = bx // SUPER, by // SUPER
     super_id = sy * (sx.max() + 1) + sx
-    hyper = hyper_side(int(sx.max()) + 1, int(sy.max()) + 1)
-    hyper_id = (sy // hyper) * ((sx // hyper).max() + 1) + sx // hyper
-    order = np.lexsort((cols, rows, block_id, super_id, hyper_id))
+    hx, hy = sx // HYPER, sy // HYPER
+    hyper_id = hy * (hx.max() + 1) + hx
+    giga = giga_side(int(hx.max()) + 1, int(hy.max()) + 1)
+    giga_id = (hy // giga) * ((hx // giga).max() + 1) + hx // giga
+    order = np.lexsort((cols, rows, block_id, super_id, hyper_id, giga_id))
     first = np.flatnonzero(np.r_[True, block_id[order][1:] != block_id[order][:-1]])
     return rows[order], cols[order], np.diff(np.append(first, rows.size)), super_id[order][first]
 
@@ -192,7 +199,7 @@ def _lexsorted_layout(disk: Disk, block: int) -> tuple[np.ndarray, ...]:
         Disk(cx=300.7, cy=281.2, r=270.4, width=611, height=577),
     ],
 )
-def test_layout_is_the_five_key_sort_of_the_pixels(disk, block):
+def test_layout_is_the_six_key_sort_of_the_pixels(disk, block):
     geo = disk_geometry(disk, block)
     rows, cols, count, super_of_block = _lexsorted_layout(disk, block)
     np.testing.assert_array_equal(geo.rows, rows)
@@ -253,6 +260,25 @@ def test_chunked_candidate_lists_equal_reference(ctx, monkeypatch):
         assert np.abs(fast.eroded - ref.eroded).max() <= 1e-5 * scale, name
     # some lists outgrew the first room and their chunks ran again
     assert max(sep._morphology(ctx)._cap_hint.values()) > 4
+
+
+def test_four_level_descent_equals_reference(ctx, monkeypatch):
+    """Small groups (2 x 2 super-blocks per hyper-block, 2 x 2 of those per giga-block) give a
+    small disk all four levels, several groups wide: the descent through them is still exact."""
+    monkeypatch.setattr(blocks, "HYPER", 2)
+    monkeypatch.setattr(blocks, "GIGA_MIN", 2)
+    blocks._cached_layout.cache_clear()
+    size = 124
+    disk = Disk.inscribed(size, size)
+    geo = disk_geometry(disk, 4)
+    assert geo.ngigas >= 4 and geo.nhypers >= 4 * geo.ngigas - 4
+    for name, rgb in {"smooth": _smooth_rgb(size), **opening_cases(size, seed=5)}.items():
+        fast = separate(ctx, rgb, disk, method="blocks", sources="all", block=4)
+        ref = separate(ctx, rgb, disk, method="reference", sources="all")
+        scale = max(1.0, float(rgb.max()))
+        assert np.abs(fast.low - ref.low).max() <= 1e-5 * scale, name
+        assert np.abs(fast.eroded - ref.eroded).max() <= 1e-5 * scale, name
+    blocks._cached_layout.cache_clear()
 
 
 def _assert_boxes_hold(ctx, geo, w):

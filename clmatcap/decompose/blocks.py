@@ -1,8 +1,9 @@
 """Block-major layout of a disk's pixels, with bounding cones, for the opening's branch and bound.
 
 The disk's pixels are grouped in ``BLOCK`` × ``BLOCK`` blocks, blocks in
-``SUPER`` × ``SUPER`` super-blocks and those in hyper-blocks; each group has a
-cone holding its normals (:func:`disk_geometry`).  Values travel in the
+``SUPER`` × ``SUPER`` super-blocks, those in ``HYPER`` × ``HYPER``
+hyper-blocks and those in giga-blocks; each group has a cone holding its
+normals (:func:`disk_geometry`).  Values travel in the
 padded layout (``slots`` per block, zeros in the padding), the one
 ``kernels/separate.cl`` reads.
 """
@@ -24,10 +25,11 @@ log = logging.getLogger(__name__)
 BLOCK = 8
 BLOCK_SIDES = (4, 8)
 SUPER = 4  # blocks per super-block side
-# Super-blocks per hyper-block side: every query block scans all hyper-blocks,
-# then the super-blocks of those it cannot rule out, so the side grows with the
-# disk to keep both about the square root of the super-block count.
-HYPER_MIN = 4
+HYPER = 4  # super-blocks per hyper-block side
+# Hyper-blocks per giga-block side: every query block scans all giga-blocks,
+# then the hyper-blocks of those it cannot rule out, so the side grows with the
+# disk to keep both about the square root of the hyper-block count.
+GIGA_MIN = 4
 # Cone angles are widened by this much (radians) so float rounding in the
 # bounds can never prune a block that holds the true extremum.
 CONE_SLACK = 2e-3
@@ -53,6 +55,9 @@ class DiskGeometry:
     hstart: np.ndarray  # (H + 1,) int32: hyper-block h holds super-blocks hstart[h]..hstart[h+1]-1
     hcone: np.ndarray  # (H, 4) float32
     hcone_cs: np.ndarray  # (H, 2) float32
+    gstart: np.ndarray  # (G + 1,) int32: giga-block g holds hyper-blocks gstart[g]..gstart[g+1]-1
+    gcone: np.ndarray  # (G, 4) float32
+    gcone_cs: np.ndarray  # (G, 2) float32
 
     @property
     def slots(self) -> int:
@@ -62,6 +67,10 @@ class DiskGeometry:
     @property
     def nhypers(self) -> int:
         return self.hstart.size - 1
+
+    @property
+    def ngigas(self) -> int:
+        return self.gstart.size - 1
 
     @property
     def nsupers(self) -> int:
@@ -154,9 +163,9 @@ def _cone_arrays(centre: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.
     return cone, cone_cs
 
 
-def hyper_side(columns: int, rows: int) -> int:
-    """Super-blocks per hyper-block side for columns × rows super-blocks: about count^¼, ≥ HYPER_MIN."""
-    return max(HYPER_MIN, int(round((columns * rows) ** 0.25)))
+def giga_side(columns: int, rows: int) -> int:
+    """Hyper-blocks per giga-block side for columns × rows hyper-blocks: about count^¼, ≥ GIGA_MIN."""
+    return max(GIGA_MIN, int(round((columns * rows) ** 0.25)))
 
 
 #: Layouts of images of more pixels than this are built for each file and not
@@ -182,13 +191,13 @@ def is_cached(geo: DiskGeometry) -> bool:
 
 
 def _block_major(mask: np.ndarray, block: int) -> tuple[np.ndarray, ...]:
-    """The disk's pixels in block-major order: hyper-blocks, their super-blocks and their blocks
-    in row-major order at each level, each block's pixels row-major.
+    """The disk's pixels in block-major order: giga-blocks, their hyper-blocks, super-blocks and
+    blocks in row-major order at each level, each block's pixels row-major.
 
     Returns the pixels' flat image indices in that order, and per block its pixel count and its
-    super- and hyper-block ids.  The blocks are ordered among themselves (a few hundred thousand at
+    super-, hyper- and giga-block ids.  The blocks are ordered among themselves (a few hundred thousand at
     4096²) and the pixels follow as tiles of an index image, cut into blocks by a reshape:
-    linear, where a sort of the pixels on five keys took seconds.
+    linear, where a sort of the pixels on six keys took seconds.
     """
     ys, xs = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))  # not empty
     height, width = mask.shape
@@ -207,14 +216,16 @@ def _block_major(mask: np.ndarray, block: int) -> tuple[np.ndarray, ...]:
     gy, gx = ids // columns, ids % columns
     sx, sy = gx // SUPER, gy // SUPER
     super_id = sy * (int(sx.max()) + 1) + sx
-    hyper = hyper_side(int(sx.max()) + 1, int(sy.max()) + 1)
-    hx, hy = sx // hyper, sy // hyper
+    hx, hy = sx // HYPER, sy // HYPER
     hyper_id = hy * (int(hx.max()) + 1) + hx
-    order = np.lexsort((ids, super_id, hyper_id))
+    giga = giga_side(int(hx.max()) + 1, int(hy.max()) + 1)
+    ux, uy = hx // giga, hy // giga
+    giga_id = uy * (int(ux.max()) + 1) + ux
+    order = np.lexsort((ids, super_id, hyper_id, giga_id))
     chosen = tiles[ids[order]]
     valid = chosen >= 0
     flat = chosen[valid]  # row by row: block after block, each block's pixels row-major
-    return flat, valid.sum(axis=1), super_id[order], hyper_id[order]
+    return flat, valid.sum(axis=1), super_id[order], hyper_id[order], giga_id[order]
 
 
 def _layout(disk: Disk, block: int) -> DiskGeometry:
@@ -223,7 +234,7 @@ def _layout(disk: Disk, block: int) -> DiskGeometry:
     mask = disk_mask(disk)
     if not mask.any():
         raise ValueError(f"disk {disk} holds no pixel")
-    flat, count, super_id, hyper_id = _block_major(mask, block)
+    flat, count, super_id, hyper_id, giga_id = _block_major(mask, block)
     rows, cols = (a.astype(np.int32, copy=False) for a in np.divmod(flat, disk.width))
     first = np.cumsum(count) - count
     start = np.append(first, rows.size).astype(np.int32)
@@ -232,20 +243,25 @@ def _layout(disk: Disk, block: int) -> DiskGeometry:
     n = uv_normal_planes(*pixel_uv(cols, rows, disk))[0]
     centre, angle = _cones(n, first, count)
     cone, cone_cs = _cone_arrays(centre, angle)
-    # Super-blocks group consecutive blocks, hyper-blocks consecutive super-blocks.
+    # Each level groups consecutive groups of the level below.
     sfirst, scount = _runs(super_id)
     s_centre, s_angle = _group_cones(centre, angle, count, sfirst, scount)
     scone, scone_cs = _cone_arrays(s_centre, s_angle)
+    s_weight = np.add.reduceat(count, sfirst)
     hfirst, hcount = _runs(hyper_id[sfirst])
-    h_centre, h_angle = _group_cones(s_centre, s_angle, np.add.reduceat(count, sfirst), hfirst, hcount)
+    h_centre, h_angle = _group_cones(s_centre, s_angle, s_weight, hfirst, hcount)
     hcone, hcone_cs = _cone_arrays(h_centre, h_angle)
+    gfirst, gcount = _runs(giga_id[sfirst][hfirst])
+    g_centre, g_angle = _group_cones(h_centre, h_angle, np.add.reduceat(s_weight, hfirst), gfirst, gcount)
+    gcone, gcone_cs = _cone_arrays(g_centre, g_angle)
     log.debug(
-        "disk geometry: %d pixels, %d blocks of %d², %d super-blocks, %d hyper-blocks",
+        "disk geometry: %d pixels, %d blocks of %d², %d super-, %d hyper- and %d giga-blocks",
         rows.size,
         count.size,
         block,
         sfirst.size,
         hfirst.size,
+        gfirst.size,
     )
     return DiskGeometry(
         block=block,
@@ -264,6 +280,9 @@ def _layout(disk: Disk, block: int) -> DiskGeometry:
         hstart=np.append(hfirst, sfirst.size).astype(np.int32),
         hcone=hcone,
         hcone_cs=hcone_cs,
+        gstart=np.append(gfirst, hfirst.size).astype(np.int32),
+        gcone=gcone,
+        gcone_cs=gcone_cs,
     )
 
 

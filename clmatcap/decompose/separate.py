@@ -51,7 +51,7 @@ import numpy as np
 import pyopencl as cl
 
 from clmatcap.conventions import Disk, luminance
-from clmatcap.decompose.blocks import BLOCK, BLOCK_SIDES, DiskGeometry, disk_geometry, is_cached
+from clmatcap.decompose.blocks import BLOCK, BLOCK_SIDES, SUPER, DiskGeometry, disk_geometry, is_cached
 from clmatcap.decompose.trust import (
     AA_RATIO,
     AA_RATIO_MAPS,
@@ -71,6 +71,9 @@ SOURCES = ("trusted", "all")
 BOX_SLACK = 4e-6
 REFERENCE_LOCAL = 64
 TILE_LOCAL = 8
+# block_candidates takes a query super-block's blocks (at most SUPER_BLOCKS) per work item
+SUPER_BLOCKS = SUPER * SUPER
+CANDIDATE_LOCAL = 4
 # Room for the candidate lists (an int per entry): query blocks are run in
 # chunks whose lists fit, so memory stays fixed whatever the image size.
 CANDIDATE_SLAB_BYTES = 64 << 20
@@ -119,6 +122,9 @@ class Morphology:
                 "hcone": self._buffer(geo.hcone),
                 "hcone_cs": self._buffer(geo.hcone_cs),
                 "hstart": self._buffer(geo.hstart),
+                "gcone": self._buffer(geo.gcone),
+                "gcone_cs": self._buffer(geo.gcone_cs),
+                "gstart": self._buffer(geo.gstart),
             }
             self._geometry_key = geo
         return self._buffers
@@ -183,10 +189,10 @@ class Morphology:
         return self._reciprocal(self._dilate(self._reciprocal(v, geo), geo), geo)
 
     def _group_stats(self, geo: DiskGeometry, w_buf: cl.Buffer) -> dict[str, cl.Buffer]:
-        """Per block, super-block and hyper-block: channel maxima, their normals and blocks."""
+        """Per block and group (super-, hyper- and giga-block): channel maxima, their normals and blocks."""
         buffers = self._geometry(geo)
         kernels = self.kernels
-        nblocks, nsupers, nhypers = geo.nblocks, geo.nsupers, geo.nhypers
+        nblocks = geo.nblocks
         s = {
             "ext": self._new(3 * nblocks),
             "own": self._new(3 * nblocks),
@@ -209,38 +215,35 @@ class Morphology:
             s["own"],
             s["ext_q"],
         )
-        s.update(sext=self._new(3 * nsupers), sext_n=self._new(12 * nsupers), sbest=self._new(3 * nsupers))
-        kernels["group_stats"](
-            self.queue,
-            (round_up(nsupers, 16),),
-            (16,),
-            np.int32(nsupers),
-            np.int32(nblocks),
-            buffers["sstart"],
-            s["ext"],
-            s["ext_n"],
-            np.int32(1),
-            s["sbest"],
-            s["sext"],
-            s["sext_n"],
-            s["sbest"],
+        # each level's groups from the level below: (prefix, count, starts, children's prefix and count)
+        levels = (
+            ("s", geo.nsupers, "sstart", "", nblocks),
+            ("h", geo.nhypers, "hstart", "s", geo.nsupers),
+            ("g", geo.ngigas, "gstart", "h", geo.nhypers),
         )
-        s.update(hext=self._new(3 * nhypers), hext_n=self._new(12 * nhypers), hbest=self._new(3 * nhypers))
-        kernels["group_stats"](
-            self.queue,
-            (round_up(nhypers, 16),),
-            (16,),
-            np.int32(nhypers),
-            np.int32(nsupers),
-            buffers["hstart"],
-            s["sext"],
-            s["sext_n"],
-            np.int32(0),
-            s["sbest"],
-            s["hext"],
-            s["hext_n"],
-            s["hbest"],
-        )
+        for level, count, start, child, nchildren in levels:
+            s.update(
+                {
+                    f"{level}ext": self._new(3 * count),
+                    f"{level}ext_n": self._new(12 * count),
+                    f"{level}best": self._new(3 * count),
+                }
+            )
+            kernels["group_stats"](
+                self.queue,
+                (round_up(count, 16),),
+                (16,),
+                np.int32(count),
+                np.int32(nchildren),
+                buffers[start],
+                s[f"{child}ext"],
+                s[f"{child}ext_n"],
+                np.int32(child == ""),
+                s[f"{child}best" if child else "sbest"],  # unread when the children are blocks
+                s[f"{level}ext"],
+                s[f"{level}ext_n"],
+                s[f"{level}best"],
+            )
         return s
 
     def _boxes(self, geo: DiskGeometry, w_buf: cl.Buffer) -> cl.Buffer:
@@ -263,9 +266,9 @@ class Morphology:
         )
         return out
 
-    def _group_boxes(self, geo: DiskGeometry, s: dict, box_buf: cl.Buffer) -> tuple[cl.Buffer, cl.Buffer]:
+    def _group_boxes(self, geo: DiskGeometry, s: dict, box_buf: cl.Buffer) -> tuple[cl.Buffer, ...]:
         """Per channel, boxes holding each super-block's block boxes, then each hyper-block's
-        super-block boxes (see group_boxes)."""
+        super-block boxes and each giga-block's hyper-block boxes (see group_boxes)."""
         buffers = self._geometry(geo)
 
         def boxes(count: int, start, best, gext, children: cl.Buffer, nchildren: int) -> cl.Buffer:
@@ -288,7 +291,8 @@ class Morphology:
             return out
 
         sbox = boxes(geo.nsupers, buffers["sstart"], s["sbest"], s["sext"], box_buf, geo.nblocks)
-        return sbox, boxes(geo.nhypers, buffers["hstart"], s["hbest"], s["hext"], sbox, geo.nsupers)
+        hbox = boxes(geo.nhypers, buffers["hstart"], s["hbest"], s["hext"], sbox, geo.nsupers)
+        return sbox, hbox, boxes(geo.ngigas, buffers["gstart"], s["gbest"], s["gext"], hbox, geo.nhypers)
 
     def _incumbents(self, geo: DiskGeometry, w_buf: cl.Buffer, s: dict) -> cl.Buffer:
         """Per channel and block, a source pixel that does well at the block's middle pixel
@@ -303,6 +307,7 @@ class Morphology:
             np.int32(geo.nblocks),
             np.int32(geo.nsupers),
             np.int32(geo.nhypers),
+            np.int32(geo.ngigas),
             buffers["pnx"],
             buffers["pny"],
             buffers["pnz"],
@@ -315,6 +320,10 @@ class Morphology:
             buffers["hcone_cs"],
             s["hext"],
             buffers["hstart"],
+            buffers["gcone"],
+            buffers["gcone_cs"],
+            s["gext"],
+            buffers["gstart"],
             s["ext_q"],
             incumbent,
         )
@@ -341,22 +350,28 @@ class Morphology:
         # Start from the longest list this disk needed before (the erosion's
         # dilation tells the opening's), so a chunk rarely runs twice.
         cap = min(nblocks, max(INITIAL_CAP, self._cap_hint.get(_hint_key(geo), 0)))
-        room = max(CANDIDATE_SLAB_BYTES // 4, cap)
+        # a chunk is whole query super-blocks (block_candidates takes one per work item)
+        room = max(CANDIDATE_SLAB_BYTES // 4, SUPER_BLOCKS * cap)
         candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
-        sbox_buf, hbox_buf = self._group_boxes(geo, s, box_buf)
+        sbox_buf, hbox_buf, gbox_buf = self._group_boxes(geo, s, box_buf)
         incumbent = self._incumbents(geo, w_buf, s)
-        t0 = 0
-        while t0 < nblocks:
-            nquery = min(nblocks - t0, room // cap)
+        sstart = geo.sstart
+        s0 = 0
+        while s0 < geo.nsupers:
+            t0 = int(sstart[s0])
+            s1 = max(s0 + 1, int(np.searchsorted(sstart, t0 + room // cap, side="right")) - 1)
+            nquery = int(sstart[s1]) - t0
             kernels["block_candidates"](
                 self.queue,
-                (round_up(nquery, 16),),
-                (16,),
+                (round_up(s1 - s0, CANDIDATE_LOCAL),),
+                (CANDIDATE_LOCAL,),
                 np.int32(nblocks),
                 np.int32(geo.nsupers),
                 np.int32(geo.nhypers),
+                np.int32(geo.ngigas),
+                np.int32(s0),
+                np.int32(s1 - s0),
                 np.int32(t0),
-                np.int32(nquery),
                 np.int32(cap),
                 buffers["cone"],
                 buffers["cone_cs"],
@@ -384,6 +399,13 @@ class Morphology:
                 incumbent,
                 sbox_buf,
                 hbox_buf,
+                buffers["gcone"],
+                buffers["gcone_cs"],
+                s["gext"],
+                s["gext_n"],
+                s["gbest"],
+                buffers["gstart"],
+                gbox_buf,
                 count_buf,
                 candidates,
             )
@@ -393,8 +415,8 @@ class Morphology:
             if longest > cap:  # some block keeps more candidates: run the chunk again with room for it
                 cap = longest
                 self._cap_hint[_hint_key(geo)] = cap
-                if cap > room:
-                    room = cap
+                if SUPER_BLOCKS * cap > room:
+                    room = SUPER_BLOCKS * cap
                     candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
                 continue
             kernels["dilate_blocks"](
@@ -420,7 +442,7 @@ class Morphology:
                 out_buf,
                 work_buf,
             )
-            t0 += nquery
+            s0 = s1
         cl.enqueue_copy(self.queue, work, work_buf)
         pairs = float(nblocks) ** 2
         self.last_work = {
