@@ -96,22 +96,6 @@ inline float cos_closest(float ca, float cb1, float sb1, float cb2, float sb2)
     return ca * cb + sa * sb;
 }
 
-/* Cosine of the largest angle possible between a normal in cone (c, b) and
- * the fixed normal m: cos(a + b) with cos a = c.m (may go negative). */
-inline float cos_farthest(float ca, float cb, float sb)
-{
-    const float s2 = 1.0f - ca * ca;
-    const float sa = s2 > 0.0f ? sqrt_f(s2) : 0.0f;
-    return ca * cb - sa * sb;
-}
-
-/* Bound that every pixel of a query block reaches through the largest value
- * e of a source block, seen at cosine cf at worst. */
-inline float reachable(float e, float cf)
-{
-    return cf > 0.0f ? e * cf : 0.0f;
-}
-
 /* Keep a source block whose best case e * cc could beat the reachable bound
  * b; the tiny relative slack covers rounding of |n|^2 around 1. */
 inline int may_beat(float e, float cc, float b)
@@ -145,12 +129,40 @@ inline float16 abs16(float16 x) { return x < 0.0f ? -x : x; }
 
 #define CONE_DOT(a, b) ((a).x * (b).x + (a).y * (b).y + (a).z * (b).z)
 
-/* May some pixel of a group (cone gc, gcs; channel maxima e0..e2) beat the bounds? */
-inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
-                          float e0, float e1, float e2, float b0, float b1, float b2)
+/* 16-lane forms of cos_closest and may_beat, the same expressions,
+ * for kernels that take the blocks of a query super-block as the lanes of their vectors
+ * (block_incumbents, block_candidates). */
+inline float16 cos_closest16(float16 ca, float16 cb1, float16 sb1, float cb2, float sb2)
 {
-    const float cc = cos_closest(CONE_DOT(ct, gc), cst.x, cst.y, gcs.x, gcs.y);
-    return may_beat(e0, cc, b0) || may_beat(e1, cc, b1) || may_beat(e2, cc, b2);
+    const float16 cb = cb1 * cb2 - sb1 * sb2;
+    const float16 sb = sb1 * cb2 + cb1 * sb2;
+    const float16 s2 = 1.0f - ca * ca;
+    const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
+    return select(ca * cb + sa * sb, (float16)(1.0f), (sb < 0.0f) | (ca >= cb));
+}
+
+/* Cosine of the largest angle possible between a normal in cone (c, b) and
+ * the fixed normal m: cos(a + b) with cos a = c.m (may go negative). */
+inline float16 cos_farthest16(float16 ca, float16 cb, float16 sb)
+{
+    const float16 s2 = 1.0f - ca * ca;
+    const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
+    return ca * cb - sa * sb;
+}
+
+/* Bound that every pixel of a query block reaches through the largest value
+ * e of a source block, seen at cosine cf at worst. */
+inline float16 reachable16(float e, float16 cf) { return cf > 0.0f ? e * cf : (float16)(0.0f); }
+
+inline int16 may_beat16(float e, float16 cc, float16 b) { return e * cc > b * (1.0f - 1e-6f); }
+
+/* The lanes (directions p) where some pixel of a group (cone gc, gcs; channel maxima
+ * ext[c * count]) may beat the bests b_c: the cone test with p as a cone of angle 0. */
+inline int16 group_may_beat16(float16 px, float16 py, float16 pz, float4 gc, float2 gcs,
+                              __global const float *ext, int count, const float16 *b)
+{
+    const float16 cc = cos_closest16(px * gc.x + py * gc.y + pz * gc.z, (float16)(1.0f), (float16)(0.0f), gcs.x, gcs.y);
+    return may_beat16(ext[0], cc, b[0]) | may_beat16(ext[count], cc, b[1]) | may_beat16(ext[2 * count], cc, b[2]);
 }
 
 /* Block k's pixels against direction p, raising each channel's best b_c and its pixel q_c. */
@@ -163,62 +175,85 @@ inline int group_may_beat(float4 ct, float2 cst, float4 gc, float2 gcs,
         if (v1 > b1) { b1 = v1; q1 = q; } \
         if (v2 > b2) { b2 = v2; q2 = q; } } }
 
-/* One work item per block t: per channel, a source pixel that does well at
- * the block's middle pixel p, incumbent[c * nblocks + t]: the best of the
- * block's own pixels, of the extreme pixel of each super-block in the
- * hyper-blocks (of the giga-blocks) that may beat those, and of the pixels of the blocks holding
- * the best of them.  It is a real pair, not always
- * the winner; block_candidates drops the blocks that cannot beat it
- * (beats_incumbent) and dilate_blocks starts every lane from it, so a
- * better incumbent only shortens the lists.  Measured: a full branch and
- * bound for p, or climbing to the neighbouring blocks, found better ones
- * but cost more than the shorter lists saved. */
+/* Per block t and channel, a source pixel that does well at the block's
+ * middle pixel p, incumbent[c * nblocks + t]: the best of the block's own
+ * pixels, of the extreme pixel of each super-block in the hyper-blocks (of
+ * the giga-blocks) that may beat those, and of the pixels of the blocks
+ * holding the best of them.  It is a real pair, not always the winner;
+ * block_candidates drops the blocks that cannot beat it (beats_incumbent16)
+ * and dilate_blocks starts every lane from it, so a better incumbent only
+ * shortens the lists.  Measured: a full branch and bound for p, or climbing
+ * to the neighbouring blocks, found better ones but cost more than the
+ * shorter lists saved.  One work item per super-block, its blocks as lanes
+ * for the descent (block_candidates); the blocks' own pixels one lane at a time. */
 __kernel void block_incumbents(const int n, const int nblocks, const int nsupers, const int nhypers,
                                const int ngigas, __global const float *nx, __global const float *ny,
                                __global const float *nz, __global const float *w,
-                               __global const int *pixels, __global const float *sext,
-                               __global const float4 *sext_n, __global const int *sbest,
+                               __global const int *pixels, __global const int *sstart,
+                               __global const float *sext, __global const float4 *sext_n,
+                               __global const int *sbest,
                                __global const float4 *hcone, __global const float2 *hcone_cs,
                                __global const float *hext, __global const int *hstart,
                                __global const float4 *gcone, __global const float2 *gcone_cs,
                                __global const float *gext, __global const int *gstart,
                                __global const int *ext_q, __global int *incumbent)
 {
-    const int t = get_global_id(0);
-    if (t >= nblocks) return;
-    const int mid = t * SLOTS + pixels[t] / 2;
-    const float4 p = (float4)(nx[mid], ny[mid], nz[mid], 0.0f);
-    float b0 = -INF_F, b1 = -INF_F, b2 = -INF_F;
-    int q0 = mid, q1 = mid, q2 = mid;
-    INCUMBENT_EVAL(t)
+    const int i = get_global_id(0);
+    if (i >= nsupers) return;
+    const int first = sstart[i], lanes = sstart[i + 1] - first;
+    /* lane j: block first + j, from the best of its own pixels; spare lanes repeat the last */
+    float pa[3][16], ba[3][16];
+    int qa[3][16];
+    for (int j = 0; j < 16; ++j) {
+        const int t = first + (j < lanes ? j : lanes - 1);
+        const int mid = t * SLOTS + pixels[t] / 2;
+        const float4 p = (float4)(nx[mid], ny[mid], nz[mid], 0.0f);
+        float b0 = -INF_F, b1 = -INF_F, b2 = -INF_F;
+        int q0 = mid, q1 = mid, q2 = mid;
+        INCUMBENT_EVAL(t)
+        pa[0][j] = p.x; pa[1][j] = p.y; pa[2][j] = p.z;
+        ba[0][j] = b0; ba[1][j] = b1; ba[2][j] = b2;
+        qa[0][j] = q0; qa[1][j] = q1; qa[2][j] = q2;
+    }
+    const float16 px = vload16(0, pa[0]), py = vload16(0, pa[1]), pz = vload16(0, pa[2]);
+    float16 b[3] = {vload16(0, ba[0]), vload16(0, ba[1]), vload16(0, ba[2])};
+    int16 q[3] = {vload16(0, qa[0]), vload16(0, qa[1]), vload16(0, qa[2])};
+    const int16 on = (int16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15) < lanes;
     /* the super-blocks of the hyper-blocks whose cone bound may beat the bests (every
      * super-block would cost the number of blocks times that of super-blocks) */
-    const float2 point = (float2)(1.0f, 0.0f);   /* p as a cone of angle 0 */
     for (int g = 0; g < ngigas; ++g) {
-      if (!group_may_beat(p, point, gcone[g], gcone_cs[g], gext[g], gext[ngigas + g], gext[2 * ngigas + g],
-                          b0, b1, b2))
+      const int16 live_g = on & group_may_beat16(px, py, pz, gcone[g], gcone_cs[g], gext + g, ngigas, b);
+      if (!any16(live_g))
           continue;
       for (int h = gstart[g]; h < gstart[g + 1]; ++h) {
-        if (!group_may_beat(p, point, hcone[h], hcone_cs[h], hext[h], hext[nhypers + h], hext[2 * nhypers + h],
-                            b0, b1, b2))
+        const int16 live_h = live_g & group_may_beat16(px, py, pz, hcone[h], hcone_cs[h], hext + h, nhypers, b);
+        if (!any16(live_h))
             continue;
         for (int s = hstart[h]; s < hstart[h + 1]; ++s) {
-            const float v0 = sext[s] * CONE_DOT(p, sext_n[s]);
-            const float v1 = sext[nsupers + s] * CONE_DOT(p, sext_n[nsupers + s]);
-            const float v2 = sext[2 * nsupers + s] * CONE_DOT(p, sext_n[2 * nsupers + s]);
-            if (v0 > b0) { b0 = v0; q0 = ext_q[sbest[s]]; }
-            if (v1 > b1) { b1 = v1; q1 = ext_q[nblocks + sbest[nsupers + s]]; }
-            if (v2 > b2) { b2 = v2; q2 = ext_q[2 * nblocks + sbest[2 * nsupers + s]]; }
+            for (int c = 0; c < 3; ++c) {
+                const float4 e_n = sext_n[c * nsupers + s];
+                const float16 v = sext[c * nsupers + s] * (px * e_n.x + py * e_n.y + pz * e_n.z);
+                const int16 up = live_h & (v > b[c]);
+                b[c] = select(b[c], v, up);
+                q[c] = select(q[c], (int16)(ext_q[c * nblocks + sbest[c * nsupers + s]]), up);
+            }
         }
       }
     }
-    const int k0 = q0 / SLOTS, k1 = q1 / SLOTS, k2 = q2 / SLOTS;
-    if (k0 != t) INCUMBENT_EVAL(k0)
-    if (k1 != t && k1 != k0) INCUMBENT_EVAL(k1)
-    if (k2 != t && k2 != k0 && k2 != k1) INCUMBENT_EVAL(k2)
-    incumbent[t] = q0;
-    incumbent[nblocks + t] = q1;
-    incumbent[2 * nblocks + t] = q2;
+    for (int c = 0; c < 3; ++c) { vstore16(b[c], 0, ba[c]); vstore16(q[c], 0, qa[c]); }
+    for (int j = 0; j < lanes; ++j) {
+        const int t = first + j;
+        const float4 p = (float4)(pa[0][j], pa[1][j], pa[2][j], 0.0f);
+        float b0 = ba[0][j], b1 = ba[1][j], b2 = ba[2][j];
+        int q0 = qa[0][j], q1 = qa[1][j], q2 = qa[2][j];
+        const int k0 = q0 / SLOTS, k1 = q1 / SLOTS, k2 = q2 / SLOTS;
+        if (k0 != t) INCUMBENT_EVAL(k0)
+        if (k1 != t && k1 != k0) INCUMBENT_EVAL(k1)
+        if (k2 != t && k2 != k0 && k2 != k1) INCUMBENT_EVAL(k2)
+        incumbent[t] = q0;
+        incumbent[nblocks + t] = q1;
+        incumbent[2 * nblocks + t] = q2;
+    }
 }
 
 /* ------------------------------------------------ candidate lists, in packets
@@ -242,27 +277,6 @@ __kernel void block_incumbents(const int n, const int nblocks, const int nsupers
  * when it cannot beat T's incumbent in any channel it might beat the bound in
  * (beats_incumbent). */
 #define SUPER_BLOCKS 16
-
-/* 16-lane forms of cos_closest, cos_farthest, reachable and may_beat: the same expressions */
-inline float16 cos_closest16(float16 ca, float16 cb1, float16 sb1, float cb2, float sb2)
-{
-    const float16 cb = cb1 * cb2 - sb1 * sb2;
-    const float16 sb = sb1 * cb2 + cb1 * sb2;
-    const float16 s2 = 1.0f - ca * ca;
-    const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
-    return select(ca * cb + sa * sb, (float16)(1.0f), (sb < 0.0f) | (ca >= cb));
-}
-
-inline float16 cos_farthest16(float16 ca, float16 cb, float16 sb)
-{
-    const float16 s2 = 1.0f - ca * ca;
-    const float16 sa = sqrt(s2 > 0.0f ? s2 : 0.0f);
-    return ca * cb - sa * sb;
-}
-
-inline float16 reachable16(float e, float16 cf) { return cf > 0.0f ? e * cf : (float16)(0.0f); }
-
-inline int16 may_beat16(float e, float16 cc, float16 b) { return e * cc > b * (1.0f - 1e-6f); }
 
 /* A lane's query cone (centre, cos and sin of its angle, chord) and, per channel c,
  * its bound b_c and incumbent point o_c of value ow_c. */

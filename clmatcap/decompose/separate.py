@@ -71,7 +71,7 @@ SOURCES = ("trusted", "all")
 BOX_SLACK = 4e-6
 REFERENCE_LOCAL = 64
 TILE_LOCAL = 8
-# block_candidates takes a query super-block's blocks (at most SUPER_BLOCKS) per work item
+# block_incumbents and block_candidates take a super-block's blocks (at most SUPER_BLOCKS) per work item
 SUPER_BLOCKS = SUPER * SUPER
 CANDIDATE_LOCAL = 4
 # Room for the candidate lists (an int per entry): query blocks are run in
@@ -301,8 +301,8 @@ class Morphology:
         incumbent = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * 3 * geo.nblocks)
         self.kernels["block_incumbents"](
             self.queue,
-            (round_up(geo.nblocks, TILE_LOCAL),),
-            (TILE_LOCAL,),
+            (round_up(geo.nsupers, CANDIDATE_LOCAL),),
+            (CANDIDATE_LOCAL,),
             np.int32(geo.nblocks * geo.slots),
             np.int32(geo.nblocks),
             np.int32(geo.nsupers),
@@ -313,6 +313,7 @@ class Morphology:
             buffers["pnz"],
             w_buf,
             buffers["count"],
+            buffers["sstart"],
             s["sext"],
             s["sext_n"],
             s["sbest"],
