@@ -269,14 +269,15 @@ __kernel void block_incumbents(const int n, const int nblocks, const int nsupers
  * Per lane T: the bound b_c that all its pixels reach (and the block k_c that
  * gives it), then the source blocks that may beat it, found by descending
  * from the giga-blocks; the bound tightens as the descent meets groups and
- * blocks whose extreme pixel every pixel of T reaches.  They are listed in
- * T's slab candidates[(T - t0) * cap ...] (t0: the first block of the
- * launch), T and the final k_c first so that the evaluation starts from a
- * good bound; count[T] says how many there are, even past cap (the caller
- * then runs it again with a larger cap).  A group or block is also dropped
+ * blocks whose extreme pixel every pixel of T reaches.  The query
+ * super-blocks of a launch are supers[s0 .. s0 + nquery - 1]; lane j of the
+ * i-th lists its block's candidates in the slab candidates[(16 i + j) * cap ...],
+ * T and the final k_c first so that the evaluation starts from a good bound;
+ * count[T] says how many there are, even past cap (the caller then runs its
+ * super-block again with a larger cap).  A group or block is also dropped
  * when it cannot beat T's incumbent in any channel it might beat the bound in
  * (beats_incumbent). */
-#define SUPER_BLOCKS 16
+#define SUPER_BLOCKS 16   /* clmatcap.decompose.blocks.SUPER squared: the lanes of a float16 */
 
 /* A lane's query cone (centre, cos and sin of its angle, chord) and, per channel c,
  * its bound b_c and incumbent point o_c of value ow_c. */
@@ -341,7 +342,7 @@ inline int16 may_win16(int16 live, const Lanes *l, float4 gc, float2 gcs, __glob
 inline int lane(int16 v, int j) { int a[16]; vstore16(v, 0, a); return a[j]; }
 
 __kernel void block_candidates(const int nblocks, const int nsupers, const int nhypers, const int ngigas,
-                               const int s0, const int nquery, const int t0, const int cap,
+                               __global const int *supers, const int s0, const int nquery, const int cap,
                                __global const float4 *cone, __global const float2 *cone_cs,
                                __global const float *ext, __global const float4 *ext_n,
                                __global const float *own,
@@ -363,7 +364,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
 {
     const int i = get_global_id(0);
     if (i >= nquery) return;
-    const int first = sstart[s0 + i], lanes = sstart[s0 + i + 1] - first;
+    const int super = supers[s0 + i], first = sstart[super], lanes = sstart[super + 1] - first;
     /* lane j holds block first + j; lanes past the super-block's blocks repeat its last and stay off */
     int tl[16];
     float a[6][16], b[3][16], o[4][3][16];
@@ -398,7 +399,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     /* the seeds come first, without repeats */
     int n[16], nseeds[16], seed[4][16];
     for (int j = 0; j < lanes; ++j) {
-        const int base = (tl[j] - t0) * cap;
+        const int base = (SUPER_BLOCKS * i + j) * cap;
         seed[0][j] = tl[j];
         seed[1][j] = lane(k[0], j); seed[2][j] = lane(k[1], j); seed[3][j] = lane(k[2], j);
         n[j] = 0;
@@ -444,7 +445,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
             vstore16(kept, 0, keep);
             for (int m = 0; m < lanes; ++m) {
                 at[m] = n[m];
-                if (keep[m]) { if (n[m] < cap) candidates[(tl[m] - t0) * cap + n[m]] = kk; ++n[m]; }
+                if (keep[m]) { if (n[m] < cap) candidates[(SUPER_BLOCKS * i + m) * cap + n[m]] = kk; ++n[m]; }
             }
             /* a kept block may raise the bound every pixel of T reaches */
             const int16 pos = vload16(0, at);
@@ -459,7 +460,7 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
     for (int m = 0; m < lanes; ++m) {
         count[tl[m]] = n[m];
         if (n[m] > cap) continue;
-        const int base = (tl[m] - t0) * cap;
+        const int base = (SUPER_BLOCKS * i + m) * cap;
         int pos[3] = {pl[0][m], pl[1][m], pl[2][m]};
         int front = nseeds[m];
         for (int c = 0; c < 3; ++c) {
@@ -503,8 +504,10 @@ __kernel void block_candidates(const int nblocks, const int nsupers, const int n
  * with d <= 0 give d / v_q <= 0 (or NaN for 0 * inf, which ?: ignores) below
  * the self term.  That trades three divisions per pair for one per pixel.
  *
- * Query blocks t0 .. t0 + nquery - 1 run in one launch; their candidate
- * lists sit at candidates[(t - t0) * cap ...].  work[2t], work[2t + 1]: how
+ * The blocks of query super-blocks supers[s0 .. s0 + nquery - 1] run in one
+ * launch, as block_candidates listed them: work item 16 i + j takes block j of
+ * the i-th, whose list sits at candidates[(16 i + j) * cap ...], unless the
+ * list outgrew cap (the caller runs it again).  work[2t], work[2t + 1]: how
  * many source blocks the lane test saw and how many were evaluated. */
 #define MAX16(r, t) r = (t) > r ? (t) : r
 
@@ -612,7 +615,8 @@ inline float min16(float16 x)
     const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q]; \
     FOR_LANES(LANES_STEP) }
 
-__kernel void dilate_blocks(const int n, const int nblocks, const int t0, const int nquery,
+__kernel void dilate_blocks(const int n, const int nblocks, __global const int *supers,
+                            __global const int *sstart, const int s0, const int nquery,
                             __global const float *nx, __global const float *ny,
                             __global const float *nz, __global const float *w,
                             __global const float4 *cone, __global const float2 *cone_cs,
@@ -621,9 +625,10 @@ __kernel void dilate_blocks(const int n, const int nblocks, const int t0, const 
                             __global const int *incumbent, __global float *out, __global int *work)
 {
     const int i = get_global_id(0);
-    if (i >= nquery) return;
+    if (i >= SUPER_BLOCKS * nquery) return;
+    const int super = supers[s0 + i / SUPER_BLOCKS], t = sstart[super] + i % SUPER_BLOCKS;
+    if (t >= sstart[super + 1] || count[t] > cap) return;
     int tested = 0, evaluated = 0;
-    const int t = t0 + i;
     FOR_LANES(LANES_DECL)
     const float4 ct = cone[t];
     const float2 cst = cone_cs[t];

@@ -246,20 +246,23 @@ def test_block_side_is_a_required_build_option(ctx):
 
 
 def test_chunked_candidate_lists_equal_reference(ctx, monkeypatch):
-    """With room for only a few lists at a time (many chunks, reruns with a longer list), still exact."""
+    """With room for only a few lists at a time (many chunks, and lists past the cap made again
+    for their super-blocks), still exact."""
     monkeypatch.setattr(sep, "CANDIDATE_SLAB_BYTES", 4 * 200)
-    monkeypatch.setattr(sep, "INITIAL_CAP", 4)
-    monkeypatch.setattr(sep, "_local", threading.local())  # a fresh Morphology: no list lengths learnt
+    monkeypatch.setattr(sep, "LIST_CAP", 4)
+    monkeypatch.setattr(sep, "_local", threading.local())  # a fresh Morphology
     size = 72
     disk = Disk.inscribed(size, size)
+    reruns = []
     for name, rgb in {"smooth": _smooth_rgb(size), **opening_cases(size, seed=3)}.items():
         fast = separate(ctx, rgb, disk, method="blocks", sources="all")
+        reruns.append(sep._morphology(ctx).last_rerun)
         ref = separate(ctx, rgb, disk, method="reference", sources="all")
         scale = max(1.0, float(rgb.max()))
         assert np.abs(fast.low - ref.low).max() <= 1e-5 * scale, name
         assert np.abs(fast.eroded - ref.eroded).max() <= 1e-5 * scale, name
-    # some lists outgrew the first room and their chunks ran again
-    assert max(sep._morphology(ctx)._cap_hint.values()) > 4
+    # some lists outgrew the first room and were made again
+    assert max(reruns) > 0
 
 
 def test_four_level_descent_equals_reference(ctx, monkeypatch):

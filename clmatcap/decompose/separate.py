@@ -35,9 +35,10 @@ Two exact evaluations share ``kernels/separate.cl``:
     block wins) then tests them against each query pixel's best so far, so
     only the few blocks round each winner are evaluated, with the
     reference's arithmetic (only the channel that may gain, when one alone
-    may): the two give the same floats.  Query blocks run
-    in chunks whose candidate lists fit in ``CANDIDATE_SLAB_BYTES``, so
-    memory grows with the image, not with its square.
+    may): the two give the same floats.  The lists are made for a query
+    super-block's 16 blocks at once (the lanes of one work item's vectors),
+    in chunks whose lists fit in ``CANDIDATE_SLAB_BYTES``, so memory grows
+    with the image, not with its square.
 """
 
 from __future__ import annotations
@@ -77,9 +78,9 @@ CANDIDATE_LOCAL = 4
 # Room for the candidate lists (an int per entry): query blocks are run in
 # chunks whose lists fit, so memory stays fixed whatever the image size.
 CANDIDATE_SLAB_BYTES = 64 << 20
-# Room per list at first: the longest lists hold a few hundred blocks up to
-# 4096², so a chunk rarely runs twice; a longer one reruns its chunk.
-INITIAL_CAP = 1024
+# Room per list in the first pass: most lists hold a few dozen blocks; the
+# few longer ones are made again with more room (Morphology._dilate).
+LIST_CAP = 1024
 
 
 class Morphology:
@@ -95,7 +96,7 @@ class Morphology:
         self._buffers: dict[str, cl.Buffer] = {}
         self.last_candidate_fraction = float("nan")
         self.last_work: dict[str, float] = {}  # fractions of block pairs: listed, tested, evaluated
-        self._cap_hint: dict[tuple, int] = {}  # by disk layout (_hint_key)
+        self.last_rerun = 0  # lists made again with more room in the last dilation
 
     def _buffer(self, array: np.ndarray) -> cl.Buffer:
         return cl.Buffer(
@@ -333,46 +334,102 @@ class Morphology:
     def _dilate(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
         """D(w)(p) = max_q w_q (n_p·n_q) by branch and bound, w ≥ 0 (+inf allowed), padded layout.
 
-        Query blocks run in chunks whose candidate lists fit in
-        ``CANDIDATE_SLAB_BYTES``, so memory grows with the image, not with
-        its square.
+        Query super-blocks run in chunks whose candidate lists, ``LIST_CAP``
+        each, fit in ``CANDIDATE_SLAB_BYTES``, so memory grows with the
+        image, not with its square.  The few lists that outgrow the cap (a
+        2048² disk's longest holds 9,500 blocks, its mean 20 to 120) are
+        made again afterwards with room for the longest of them, only for
+        their super-blocks.
         """
         buffers = self._geometry(geo)
-        kernels = self.kernels
         nblocks, n = geo.nblocks, geo.nblocks * geo.slots
         w_buf = self._buffer(w)
         s = self._group_stats(geo, w_buf)
         box_buf = self._boxes(geo, w_buf)
-        count = np.zeros(nblocks, dtype=np.int32)
-        count_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, count.nbytes)
-        out_buf = self._new(3 * n)
-        work = np.zeros(2 * nblocks, dtype=np.int32)
-        work_buf = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, work.nbytes)
-        # Start from the longest list this disk needed before (the erosion's
-        # dilation tells the opening's), so a chunk rarely runs twice.
-        cap = min(nblocks, max(INITIAL_CAP, self._cap_hint.get(_hint_key(geo), 0)))
-        # a chunk is whole query super-blocks (block_candidates takes one per work item)
-        room = max(CANDIDATE_SLAB_BYTES // 4, SUPER_BLOCKS * cap)
-        candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
         sbox_buf, hbox_buf, gbox_buf = self._group_boxes(geo, s, box_buf)
-        incumbent = self._incumbents(geo, w_buf, s)
-        sstart = geo.sstart
-        s0 = 0
-        while s0 < geo.nsupers:
-            t0 = int(sstart[s0])
-            s1 = max(s0 + 1, int(np.searchsorted(sstart, t0 + room // cap, side="right")) - 1)
-            nquery = int(sstart[s1]) - t0
-            kernels["block_candidates"](
-                self.queue,
-                (round_up(s1 - s0, CANDIDATE_LOCAL),),
+        run = _Lists(
+            self,
+            geo,
+            buffers,
+            s,
+            w_buf=w_buf,
+            box_buf=box_buf,
+            group_boxes=(sbox_buf, hbox_buf, gbox_buf),
+            incumbent=self._incumbents(geo, w_buf, s),
+        )
+        cap = min(nblocks, LIST_CAP)
+        run.lists(np.arange(geo.nsupers, dtype=np.int32), cap)
+        count = np.empty(nblocks, dtype=np.int32)
+        cl.enqueue_copy(self.queue, count, run.count_buf)
+        over = count > cap
+        self.last_rerun = int(over.sum())
+        if self.last_rerun:  # their super-blocks again, with room for the longest list
+            block_super = np.repeat(np.arange(geo.nsupers, dtype=np.int32), np.diff(geo.sstart))
+            run.lists(np.unique(block_super[over]), int(count[over].max()))
+        work = np.empty(2 * nblocks, dtype=np.int32)
+        cl.enqueue_copy(self.queue, work, run.work_buf)
+        pairs = float(nblocks) ** 2
+        self.last_work = {
+            "listed": float(count.sum(dtype=np.int64)) / pairs,
+            "tested": float(work[0::2].sum(dtype=np.int64)) / pairs,
+            "evaluated": float(work[1::2].sum(dtype=np.int64)) / pairs,
+        }
+        self.last_candidate_fraction = self.last_work["listed"]
+        log.debug(
+            "block pairs: %.3f%% listed, %.3f%% tested per pixel, %.3f%% evaluated; %d list(s) made again",
+            *(100 * v for v in self.last_work.values()),
+            self.last_rerun,
+        )
+        out = np.empty((3, n), dtype=np.float32)
+        cl.enqueue_copy(self.queue, out, run.out_buf)
+        return out
+
+
+@dataclass
+class _Lists:
+    """One dilation's candidate lists and their evaluation, for chosen query super-blocks."""
+
+    morph: Morphology
+    geo: DiskGeometry
+    buffers: dict
+    stats: dict
+    w_buf: cl.Buffer
+    box_buf: cl.Buffer
+    group_boxes: tuple
+    incumbent: cl.Buffer
+
+    def __post_init__(self):
+        ctx, nblocks = self.morph.ctx, self.geo.nblocks
+        self.count_buf = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * nblocks)
+        self.work_buf = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * 2 * nblocks)
+        self.out_buf = self.morph._new(3 * nblocks * self.geo.slots)
+        self._room = 0
+        self._candidates = None
+
+    def lists(self, supers: np.ndarray, cap: int) -> None:
+        """List and evaluate the blocks of ``supers`` (super-block ids) with room for ``cap``
+        candidates each: in chunks that fit the slab, all queued without waiting."""
+        morph, geo, buffers, s = self.morph, self.geo, self.buffers, self.stats
+        per_chunk = max(1, CANDIDATE_SLAB_BYTES // (4 * SUPER_BLOCKS * cap))
+        room = SUPER_BLOCKS * cap * min(per_chunk, supers.size)
+        if room > self._room:
+            self._candidates = cl.Buffer(morph.ctx, cl.mem_flags.READ_WRITE, 4 * room)
+            self._room = room
+        supers_buf = morph._buffer(supers.astype(np.int32))
+        sbox, hbox, gbox = self.group_boxes
+        for s0 in range(0, supers.size, per_chunk):
+            nquery = min(per_chunk, supers.size - s0)
+            morph.kernels["block_candidates"](
+                morph.queue,
+                (round_up(nquery, CANDIDATE_LOCAL),),
                 (CANDIDATE_LOCAL,),
-                np.int32(nblocks),
+                np.int32(geo.nblocks),
                 np.int32(geo.nsupers),
                 np.int32(geo.nhypers),
                 np.int32(geo.ngigas),
+                supers_buf,
                 np.int32(s0),
-                np.int32(s1 - s0),
-                np.int32(t0),
+                np.int32(nquery),
                 np.int32(cap),
                 buffers["cone"],
                 buffers["cone_cs"],
@@ -391,82 +448,53 @@ class Morphology:
                 s["hext_n"],
                 s["hbest"],
                 buffers["hstart"],
-                np.int32(n),
+                np.int32(geo.nblocks * geo.slots),
                 buffers["pnx"],
                 buffers["pny"],
                 buffers["pnz"],
-                w_buf,
-                box_buf,
-                incumbent,
-                sbox_buf,
-                hbox_buf,
+                self.w_buf,
+                self.box_buf,
+                self.incumbent,
+                sbox,
+                hbox,
                 buffers["gcone"],
                 buffers["gcone_cs"],
                 s["gext"],
                 s["gext_n"],
                 s["gbest"],
                 buffers["gstart"],
-                gbox_buf,
-                count_buf,
-                candidates,
+                gbox,
+                self.count_buf,
+                self._candidates,
             )
-            chunk = count[t0 : t0 + nquery]
-            cl.enqueue_copy(self.queue, chunk, count_buf, src_offset=4 * t0)
-            longest = int(chunk.max())
-            if longest > cap:  # some block keeps more candidates: run the chunk again with room for it
-                cap = longest
-                self._cap_hint[_hint_key(geo)] = cap
-                if SUPER_BLOCKS * cap > room:
-                    room = SUPER_BLOCKS * cap
-                    candidates = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * room)
-                continue
-            kernels["dilate_blocks"](
-                self.queue,
-                (round_up(nquery, TILE_LOCAL),),
+            morph.kernels["dilate_blocks"](
+                morph.queue,
+                (round_up(SUPER_BLOCKS * nquery, TILE_LOCAL),),
                 (TILE_LOCAL,),
-                np.int32(n),
-                np.int32(nblocks),
-                np.int32(t0),
+                np.int32(geo.nblocks * geo.slots),
+                np.int32(geo.nblocks),
+                supers_buf,
+                buffers["sstart"],
+                np.int32(s0),
                 np.int32(nquery),
                 buffers["pnx"],
                 buffers["pny"],
                 buffers["pnz"],
-                w_buf,
+                self.w_buf,
                 buffers["cone"],
                 buffers["cone_cs"],
                 s["ext"],
-                box_buf,
+                self.box_buf,
                 np.int32(cap),
-                count_buf,
-                candidates,
-                incumbent,
-                out_buf,
-                work_buf,
+                self.count_buf,
+                self._candidates,
+                self.incumbent,
+                self.out_buf,
+                self.work_buf,
             )
-            s0 = s1
-        cl.enqueue_copy(self.queue, work, work_buf)
-        pairs = float(nblocks) ** 2
-        self.last_work = {
-            "listed": float(count.sum(dtype=np.int64)) / pairs,
-            "tested": float(work[0::2].sum(dtype=np.int64)) / pairs,
-            "evaluated": float(work[1::2].sum(dtype=np.int64)) / pairs,
-        }
-        self.last_candidate_fraction = self.last_work["listed"]
-        log.debug(
-            "block pairs: %.3f%% listed, %.3f%% tested per pixel, %.3f%% evaluated",
-            *(100 * v for v in self.last_work.values()),
-        )
-        out = np.empty((3, n), dtype=np.float32)
-        cl.enqueue_copy(self.queue, out, out_buf)
-        return out
 
 
 _local = threading.local()
-
-
-def _hint_key(geo: DiskGeometry) -> tuple:
-    """What names a disk layout across files, whether or not the layout itself is kept."""
-    return geo.shape, geo.block, geo.nblocks
 
 
 def _morphology(ctx: cl.Context, block: int = BLOCK) -> Morphology:
