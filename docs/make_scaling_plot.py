@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker  # noqa: E402
 
 from clmatcap.opencl.device import get_context  # noqa: E402
+from clmatcap.process import prefer_small_pages  # noqa: E402
 from clmatcap.validation.bench import STAGES, run_bench  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -71,6 +72,7 @@ def main() -> None:
     if args.from_json:
         result = json.loads(args.from_json.read_text())
     else:
+        prefer_small_pages()  # as the command line does
         result = run_bench(
             get_context(),
             sizes=[int(s) for s in args.sizes.split(",")],

@@ -17,6 +17,7 @@ import click
 from clmatcap import __version__
 from clmatcap.cli.errors import error_line, exit_code, printable
 from clmatcap.cli.params import max_pixels_option
+from clmatcap.process import prefer_small_pages
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +99,7 @@ def main(ctx, device, verbose, quiet, debug):
     """
     ctx.command.debug = debug
     setup_logging(verbose + int(debug), quiet)
+    prefer_small_pages()
     ctx.obj = {"device": device, "quiet": quiet}
 
 
