@@ -329,6 +329,22 @@ def _window_max_rows(a, half, out):
 
 
 @compiled
+def _window_max_columns(a, half, out):
+    """out[y, x] = max of a[y .. y + 2 half, x] (a padded by ``half`` rows each side), row by row:
+    each output row takes the maximum with the next 2 half input rows, so every pass runs along
+    rows (a transposed copy and the column reads of the result cost 5x at 4096² what they did at
+    2048²); the comparisons are _window_max_rows' own, in the same order."""
+    h, w = out.shape
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = a[y, x]
+        for k in range(1, 2 * half + 1):
+            for x in range(w):
+                t = a[y + k, x]
+                out[y, x] = t if t > out[y, x] else out[y, x]
+
+
+@compiled
 def speck_closing(v, inside, half, factor, specks):
     """One channel of :func:`clmatcap.decompose.trust.trusted_sources`, in place: each in-disk
     pixel darker than ``factor`` times the largest in-disk value of its (2 half + 1)² window,
@@ -345,18 +361,18 @@ def speck_closing(v, inside, half, factor, specks):
                 pad[y + half, x + half] = v[y, x]
     rows = np.empty((h + 2 * half, w), np.float32)
     _window_max_rows(pad, half, rows)
-    # the columns' maximum of the rows' is the window's: transposed, the same row passes
-    grown = np.empty((w, h), np.float32)
-    _window_max_rows(rows.T.copy(), half, grown)
+    # the columns' maximum of the rows' is the window's
+    grown = np.empty((h, w), np.float32)
+    _window_max_columns(rows, half, grown)
     for y in range(h):
         for x in range(w):
-            if not (inside[y, x] and v[y, x] < factor * grown[x, y]):
+            if not (inside[y, x] and v[y, x] < factor * grown[y, x]):
                 continue
             closed = np.float32(np.inf)
             for yy in range(max(y - half, 0), min(y + half, h - 1) + 1):
                 for xx in range(max(x - half, 0), min(x + half, w - 1) + 1):
-                    if inside[yy, xx] and grown[xx, yy] < closed:
-                        closed = grown[xx, yy]
+                    if inside[yy, xx] and grown[yy, xx] < closed:
+                        closed = grown[yy, xx]
             if v[y, x] < factor * closed:
                 v[y, x] = closed
                 specks[y, x] = True
