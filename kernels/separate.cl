@@ -44,6 +44,7 @@
 #endif
 #define SLOTS (BLOCK * BLOCK)
 #define LANES (SLOTS / 16)
+#define STRIPS LANES   /* a block's 16-pixel runs of slots, each with its own box (block_boxes) */
 #if LANES * 16 != SLOTS || (LANES != 1 && LANES != 4)
 #error "BLOCK must be 4 or 8"
 #endif
@@ -567,26 +568,64 @@ inline float min16(float16 x)
     const int g2##i = h2 && channel_gains(px##i, py##i, pz##i, ck, csk, e2, c##i, box2); \
     const int f##i = g0##i || g1##i || g2##i;
 
-/* The block's source pixels against the lanes of vector i, if any may gain.  Most often
- * one channel alone may (a highlight's hue, a colour's edge): then only its products are
- * taken, the cosines being the same; a channel no lane can gain in would keep its bests. */
+/* The block's source pixels against the lanes of vector i, if any may gain, a strip of 16
+ * at a time: a strip whose box cannot lift a lane above its best is skipped (for a block
+ * of finite values; the strips' boxes have the block's axes, so |a_j . p| is taken once for
+ * all of them).  Most often one channel alone may gain (a highlight's hue, a colour's edge):
+ * then only its products are taken, the cosines being the same; a channel no lane can gain
+ * in would keep its bests. */
 #define LANES_EVAL(i) \
     if (f##i && g0##i + g1##i + g2##i == 1) { \
-        const __global float *wc = g0##i ? w : (g1##i ? w + n : w + 2 * n); \
+        const int ch = g0##i ? 0 : (g1##i ? 1 : 2); \
+        const __global float *wc = w + ch * n; \
         float16 best = g0##i ? a##i : (g1##i ? b##i : c##i); \
-        for (int q = k * SLOTS; q < q_end; ++q) { \
-            const float qx = nx[q], qy = ny[q], qz = nz[q]; \
-            const float16 d = LANE_COSINES(i); \
-            MAX16(best, wc[q] * d); \
+        const float e = ch == 0 ? e0 : (ch == 1 ? e1 : e2); \
+        __global const float4 *st = strip + 2 * STRIPS * (ch * nblocks + k); \
+        AXES_OF(i, u, box + 4 * (ch * nblocks + k)) \
+        for (int s = 0; s < STRIPS; ++s) { \
+            if (e < INF_F && !any16(strip_support(px##i, py##i, pz##i, st + 2 * s, u1, u2, u3) > best)) \
+                continue; \
+            for (int q = k * SLOTS + 16 * s; q < k * SLOTS + 16 * (s + 1); ++q) { \
+                const float qx = nx[q], qy = ny[q], qz = nz[q]; \
+                const float16 d = LANE_COSINES(i); \
+                MAX16(best, wc[q] * d); \
+            } \
         } \
         if (g0##i) a##i = best; else if (g1##i) b##i = best; else c##i = best; \
     } else if (f##i) { \
-        for (int q = k * SLOTS; q < q_end; ++q) { \
-            const float qx = nx[q], qy = ny[q], qz = nz[q]; \
-            const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q]; \
-            LANES_STEP(i) \
+        AXES_OF(i, r, box0) AXES_OF(i, v, box1) AXES_OF(i, z, box2) \
+        for (int s = 0; s < STRIPS; ++s) { \
+            if (!((g0##i && STRIP_MAY(i, e0, strip + 2 * (STRIPS * k + s), r, a##i)) \
+                  || (g1##i && STRIP_MAY(i, e1, strip + 2 * (STRIPS * (nblocks + k) + s), v, b##i)) \
+                  || (g2##i && STRIP_MAY(i, e2, strip + 2 * (STRIPS * (2 * nblocks + k) + s), z, c##i)))) \
+                continue; \
+            for (int q = k * SLOTS + 16 * s; q < k * SLOTS + 16 * (s + 1); ++q) { \
+                const float qx = nx[q], qy = ny[q], qz = nz[q]; \
+                const float w0 = w[q], w1 = w[n + q], w2 = w[2 * n + q]; \
+                LANES_STEP(i) \
+            } \
         } \
     }
+
+/* |a_j . p| over the lanes p of vector i for the axes of box bx, as u_1..u_3 (prefix u) */
+#define AXES_OF(i, u, bx) \
+    const float16 u##1 = abs16(px##i * (bx)[1].x + py##i * (bx)[1].y + pz##i * (bx)[1].z); \
+    const float16 u##2 = abs16(px##i * (bx)[2].x + py##i * (bx)[2].y + pz##i * (bx)[2].z); \
+    const float16 u##3 = abs16(px##i * (bx)[3].x + py##i * (bx)[3].y + pz##i * (bx)[3].z);
+
+/* May a strip (box st, in the frame whose |a_j . p| are u_1..u_3) of a block whose largest
+ * value is e lift some lane above its best b?  Always, for a block of infinite values. */
+#define STRIP_MAY(i, e, st, u, b) \
+    (!((e) < INF_F) || any16(strip_support(px##i, py##i, pz##i, st, u##1, u##2, u##3) > (b)))
+
+/* The support of a strip's box over the lanes p: its centre . p + sum_j h_j |a_j . p| (it
+ * holds every point w_q n_q of the strip, so no product there exceeds it) */
+inline float16 strip_support(float16 px, float16 py, float16 pz, __global const float4 *st, float16 u1,
+                             float16 u2, float16 u3)
+{
+    const float4 c = st[0], h = st[1];
+    return px * c.x + py * c.y + pz * c.z + c.w * u1 + h.x * u2 + h.y * u3;
+}
 
 /* n_p . n_q for the lanes of vector i: one expression wherever it is taken, so it rounds alike */
 #define LANE_COSINES(i) (px##i * qx + py##i * qy + pz##i * qz)
@@ -620,7 +659,8 @@ __kernel void dilate_blocks(const int n, const int nblocks, __global const int *
                             __global const float *nx, __global const float *ny,
                             __global const float *nz, __global const float *w,
                             __global const float4 *cone, __global const float2 *cone_cs,
-                            __global const float *ext, __global const float4 *box, const int cap,
+                            __global const float *ext, __global const float4 *box,
+                            __global const float4 *strip, const int cap,
                             __global const int *count, __global const int *candidates,
                             __global const int *incumbent, __global float *out, __global int *work)
 {
@@ -742,7 +782,8 @@ inline float3 unit3(float3 v, float3 fallback)
 
 __kernel void block_boxes(const int nblocks, const int n, const float slack, __global const int *count,
                           __global const float *nx, __global const float *ny,
-                          __global const float *nz, __global const float *w, __global float4 *box)
+                          __global const float *nz, __global const float *w, __global float4 *box,
+                          __global float4 *strip)
 {
     const int k = get_global_id(0);
     if (k >= nblocks) return;
@@ -751,6 +792,7 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
     for (int c = 0; c < 3; ++c) {
         const __global float *wc = w + c * n;
         __global float4 *out = box + 4 * (c * nblocks + k);
+        __global float4 *sout = strip + 2 * STRIPS * (c * nblocks + k);
         float e = 0.0f, mx = 0.0f, my = 0.0f, mz = 0.0f;
         for (int q = first; q < last; ++q)
             e = wc[q] > e ? wc[q] : e;
@@ -766,6 +808,10 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
             out[1] = (float4)(1.0f, 0.0f, 0.0f, INF_F);
             out[2] = (float4)(0.0f, 1.0f, 0.0f, INF_F);
             out[3] = (float4)(0.0f, 0.0f, 1.0f, INF_F);
+            for (int s = 0; s < STRIPS; ++s) {   /* unread: dilate_blocks tests no strip of such a block */
+                sout[2 * s] = (float4)(0.0f, 0.0f, 0.0f, INF_F);
+                sout[2 * s + 1] = (float4)(INF_F, INF_F, 0.0f, 0.0f);
+            }
             continue;
         }
         mx *= inv; my *= inv; mz *= inv;
@@ -787,22 +833,39 @@ __kernel void block_boxes(const int nblocks, const int n, const float slack, __g
         const float3 a1 = unit3(wide - CONE_DOT(wide, a3) * a3,
                                 unit3(other - CONE_DOT(other, a3) * a3, (float3)(0.0f, 1.0f, 0.0f)));
         const float3 a2 = unit3(cross(a3, a1), (float3)(0.0f, 0.0f, 1.0f));
-        float lo1 = INF_F, hi1 = -INF_F, lo2 = INF_F, hi2 = -INF_F, lo3 = INF_F, hi3 = -INF_F;
+        /* the extents along the axes, of the block and of each strip (16 slots) of it */
+        float3 lo[STRIPS], hi[STRIPS];
+        for (int s = 0; s < STRIPS; ++s) { lo[s] = (float3)(INF_F); hi[s] = (float3)(-INF_F); }
         for (int q = first; q < last; ++q) {
             const float x = wc[q] * scale;
             const float3 d = (float3)(x * nx[q] - mx, x * ny[q] - my, x * nz[q] - mz);
-            const float t1 = CONE_DOT(d, a1), t2 = CONE_DOT(d, a2), t3 = CONE_DOT(d, a3);
-            lo1 = t1 < lo1 ? t1 : lo1; hi1 = t1 > hi1 ? t1 : hi1;
-            lo2 = t2 < lo2 ? t2 : lo2; hi2 = t2 > hi2 ? t2 : hi2;
-            lo3 = t3 < lo3 ? t3 : lo3; hi3 = t3 > hi3 ? t3 : hi3;
+            const float3 t = (float3)(CONE_DOT(d, a1), CONE_DOT(d, a2), CONE_DOT(d, a3));
+            const int s = (q - first) / 16;
+            lo[s] = t < lo[s] ? t : lo[s];
+            hi[s] = t > hi[s] ? t : hi[s];
         }
+        float3 blo = lo[0], bhi = hi[0];
+        for (int s = 1; s < STRIPS; ++s) { blo = lo[s] < blo ? lo[s] : blo; bhi = hi[s] > bhi ? hi[s] : bhi; }
         const float pad = slack * e + 1e-30f, unscale = e > 1.0f ? e : 1.0f;
-        const float3 centre = (float3)(mx, my, mz) + 0.5f * (lo1 + hi1) * a1 + 0.5f * (lo2 + hi2) * a2
-            + 0.5f * (lo3 + hi3) * a3;
-        out[0] = (float4)(centre * unscale, 0.0f);
-        out[1] = (float4)(a1, 0.5f * (hi1 - lo1) * unscale + pad);
-        out[2] = (float4)(a2, 0.5f * (hi2 - lo2) * unscale + pad);
-        out[3] = (float4)(a3, 0.5f * (hi3 - lo3) * unscale + pad);
+        const float3 m = (float3)(mx, my, mz);
+#define BOX_CENTRE(l, h) (m + 0.5f * ((l).x + (h).x) * a1 + 0.5f * ((l).y + (h).y) * a2 + 0.5f * ((l).z + (h).z) * a3)
+        out[0] = (float4)(BOX_CENTRE(blo, bhi) * unscale, 0.0f);
+        out[1] = (float4)(a1, 0.5f * (bhi.x - blo.x) * unscale + pad);
+        out[2] = (float4)(a2, 0.5f * (bhi.y - blo.y) * unscale + pad);
+        out[3] = (float4)(a3, 0.5f * (bhi.z - blo.z) * unscale + pad);
+        /* a strip's box: the block's axes (so a query pixel's |a_i . p| serve all strips),
+         * its own centre and half-extents; a strip of padding alone can lift nothing */
+        for (int s = 0; s < STRIPS; ++s) {
+            if (16 * s >= last - first) {
+                sout[2 * s] = (float4)(0.0f, 0.0f, 0.0f, -INF_F);
+                sout[2 * s + 1] = (float4)(-INF_F, -INF_F, 0.0f, 0.0f);
+                continue;
+            }
+            const float3 h = 0.5f * (hi[s] - lo[s]) * unscale + pad;
+            sout[2 * s] = (float4)(BOX_CENTRE(lo[s], hi[s]) * unscale, h.x);
+            sout[2 * s + 1] = (float4)(h.y, h.z, 0.0f, 0.0f);
+        }
+#undef BOX_CENTRE
     }
 }
 

@@ -290,7 +290,11 @@ def _assert_boxes_hold(ctx, geo, w):
     boxes, points (k, slots, 3), valid slots and largest values."""
     morph = sep._morphology(ctx)
     boxes = np.empty((3, geo.nblocks, 4, 4), np.float32)
-    cl.enqueue_copy(morph.queue, boxes, morph._boxes(geo, morph._buffer(w)))
+    nstrips = geo.slots // 16
+    strips = np.empty((3, geo.nblocks, nstrips, 2, 4), np.float32)
+    box_buf, strip_buf = morph._boxes(geo, morph._buffer(w))
+    cl.enqueue_copy(morph.queue, boxes, box_buf)
+    cl.enqueue_copy(morph.queue, strips, strip_buf)
     normals = geo.padded_normals.reshape(3, geo.nblocks, geo.slots)
     valid = np.arange(geo.slots)[None, :] < geo.count[:, None]
     found = []
@@ -308,6 +312,17 @@ def _assert_boxes_hold(ctx, geo, w):
         scale = wc[~infinite].max(axis=1)[:, None, None]
         inside = np.abs(offset) <= box[:, None, 1:, 3] * (1 + 1e-6) + 1e-7 * np.maximum(scale, 1.0)
         assert inside[valid[~infinite]].all()
+        # each 16-slot strip's box (the block's axes, its own centre and half-extents) holds
+        # the strip's points; a strip of padding alone has negative extents (it lifts nothing)
+        strip = strips[c, ~infinite].astype(np.float64)  # (k, strips, 2, 4)
+        centre = strip[:, :, 0, :3]
+        half = np.concatenate([strip[:, :, 0, 3:], strip[:, :, 1, :2]], axis=2)  # (k, strips, 3)
+        slot_strip = np.arange(geo.slots) // 16
+        offset = np.einsum("ksj,kij->ksi", points - centre[:, slot_strip], axes)
+        inside = np.abs(offset) <= half[:, slot_strip] * (1 + 1e-6) + 1e-7 * np.maximum(scale, 1.0)
+        assert inside[valid[~infinite]].all()
+        empty = ~valid[~infinite].reshape(-1, nstrips, 16).any(axis=2)
+        assert (half[empty] == -np.inf).all() and (half[~empty] >= 0).all()
         found.append((box, points, valid[~infinite], wc[~infinite].max(axis=1)))
     return found
 

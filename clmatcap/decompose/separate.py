@@ -247,10 +247,12 @@ class Morphology:
             )
         return s
 
-    def _boxes(self, geo: DiskGeometry, w_buf: cl.Buffer) -> cl.Buffer:
-        """Per channel and block, the oriented box holding the points w_q n_q (see block_boxes)."""
+    def _boxes(self, geo: DiskGeometry, w_buf: cl.Buffer) -> tuple[cl.Buffer, cl.Buffer]:
+        """Per channel and block, the oriented box holding the points w_q n_q, and the boxes
+        of its 16-pixel strips in the same frame (see block_boxes)."""
         buffers = self._geometry(geo)
         out = self._new(3 * 16 * geo.nblocks)
+        strips = self._new(3 * 8 * (geo.slots // 16) * geo.nblocks)
         self.kernels["block_boxes"](
             self.queue,
             (round_up(geo.nblocks, 16),),
@@ -264,8 +266,9 @@ class Morphology:
             buffers["pnz"],
             w_buf,
             out,
+            strips,
         )
-        return out
+        return out, strips
 
     def _group_boxes(self, geo: DiskGeometry, s: dict, box_buf: cl.Buffer) -> tuple[cl.Buffer, ...]:
         """Per channel, boxes holding each super-block's block boxes, then each hyper-block's
@@ -345,7 +348,7 @@ class Morphology:
         nblocks, n = geo.nblocks, geo.nblocks * geo.slots
         w_buf = self._buffer(w)
         s = self._group_stats(geo, w_buf)
-        box_buf = self._boxes(geo, w_buf)
+        box_buf, strip_buf = self._boxes(geo, w_buf)
         sbox_buf, hbox_buf, gbox_buf = self._group_boxes(geo, s, box_buf)
         run = _Lists(
             self,
@@ -354,6 +357,7 @@ class Morphology:
             s,
             w_buf=w_buf,
             box_buf=box_buf,
+            strip_buf=strip_buf,
             group_boxes=(sbox_buf, hbox_buf, gbox_buf),
             incumbent=self._incumbents(geo, w_buf, s),
         )
@@ -395,6 +399,7 @@ class _Lists:
     stats: dict
     w_buf: cl.Buffer
     box_buf: cl.Buffer
+    strip_buf: cl.Buffer
     group_boxes: tuple
     incumbent: cl.Buffer
 
@@ -485,6 +490,7 @@ class _Lists:
                 buffers["cone_cs"],
                 s["ext"],
                 self.box_buf,
+                self.strip_buf,
                 np.int32(cap),
                 self.count_buf,
                 self._candidates,
