@@ -315,32 +315,20 @@ def ray_taps(planes, fx, fy, out):
 
 
 @compiled
-def _window_max_rows(a, half, out):
-    """out[y, x] = max of a[y, x .. x + 2 half] (a padded by ``half`` columns each side), in
-    passes over whole rows so that the compiler vectorises them; max is exact in any order."""
+def _window_max(a, half, out, along_rows):
+    """out[y, x] = max of a[y, x .. x + 2 half] along rows (a padded by ``half`` columns each
+    side), else of a[y .. y + 2 half, x] (a padded by ``half`` rows), in passes over whole
+    rows so that the compiler vectorises them (a transposed copy for the columns and the
+    column reads of its result cost 5x at 4096² what they did at 2048²); max is exact in any
+    order."""
     h, w = out.shape
+    dy, dx = (0, 1) if along_rows else (1, 0)
     for y in range(h):
         for x in range(w):
             out[y, x] = a[y, x]
         for k in range(1, 2 * half + 1):
             for x in range(w):
-                t = a[y, x + k]
-                out[y, x] = t if t > out[y, x] else out[y, x]
-
-
-@compiled
-def _window_max_columns(a, half, out):
-    """out[y, x] = max of a[y .. y + 2 half, x] (a padded by ``half`` rows each side), row by row:
-    each output row takes the maximum with the next 2 half input rows, so every pass runs along
-    rows (a transposed copy and the column reads of the result cost 5x at 4096² what they did at
-    2048²); the comparisons are _window_max_rows' own, in the same order."""
-    h, w = out.shape
-    for y in range(h):
-        for x in range(w):
-            out[y, x] = a[y, x]
-        for k in range(1, 2 * half + 1):
-            for x in range(w):
-                t = a[y + k, x]
+                t = a[y + k * dy, x + k * dx]
                 out[y, x] = t if t > out[y, x] else out[y, x]
 
 
@@ -360,10 +348,10 @@ def speck_closing(v, inside, half, factor, specks):
             if inside[y, x]:
                 pad[y + half, x + half] = v[y, x]
     rows = np.empty((h + 2 * half, w), np.float32)
-    _window_max_rows(pad, half, rows)
+    _window_max(pad, half, rows, True)
     # the columns' maximum of the rows' is the window's
     grown = np.empty((h, w), np.float32)
-    _window_max_columns(rows, half, grown)
+    _window_max(rows, half, grown, False)
     for y in range(h):
         for x in range(w):
             if not (inside[y, x] and v[y, x] < factor * grown[y, x]):
