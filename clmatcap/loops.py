@@ -367,6 +367,98 @@ def speck_closing(v, inside, half, factor, specks):
 
 
 @compiled
+def local_mean_residuals(lum, mask, out):
+    """:func:`clmatcap.decompose.lobes.noise_sigma`'s residuals: at each pixel of the mask's
+    4-neighbour erosion (the border excluded), in row-major order into out, its value less the
+    mean of its 3×3 window's mask pixels, all in float64 and summed as window_reduce sums (each
+    column's three rows, then the three columns).  Returns how many were written."""
+    h, w = lum.shape
+    k = 0
+    for y in range(1, h - 1):
+        for x in range(1, w - 1):
+            if not (mask[y, x] and mask[y - 1, x] and mask[y + 1, x] and mask[y, x - 1] and mask[y, x + 1]):
+                continue
+            total = 0.0
+            count = 0.0
+            for j in range(3):
+                xx = x - 1 + j
+                column = 0.0
+                weight = 0.0
+                for i in range(3):
+                    yy = y - 1 + i
+                    v = np.float64(lum[yy, xx]) if mask[yy, xx] else 0.0
+                    m = 1.0 if mask[yy, xx] else 0.0
+                    column = v if i == 0 else column + v
+                    weight = m if i == 0 else weight + m
+                total = column if j == 0 else total + column
+                count = weight if j == 0 else count + weight
+            out[k] = np.float64(lum[y, x]) - total / max(count, 1e-9)
+            k += 1
+    return k
+
+
+@compiled
+def outlier_pixels(lum, mask, limit, limit64, out):
+    """:func:`clmatcap.decompose.lobes.outlier_mask` into out (H, W) bool, set where a mask pixel
+    lies more than the limit from the median of its 3×3 window's mask pixels.
+
+    As the numpy form: a pixel is a candidate when its value less the window's minimum, or the
+    maximum less its value, exceeds ``limit`` (in lum's dtype; the window over the mask, the
+    image's edge repeated beyond it, a NaN there making no candidate) and, where the whole
+    window is in the mask and finite, also the same against the smallest and largest of its
+    three row medians; a candidate's median is the mean of the middle two (or twice the middle
+    one) of its window's mask values that are not NaN, in float64, against ``limit64``."""
+    h, w = lum.shape
+    window = np.empty(9, np.float64)
+    for y in range(h):
+        for x in range(w):
+            if not mask[y, x]:
+                continue
+            v = lum[y, x]
+            lo = v
+            hi = v
+            nan = False
+            whole = y > 0 and y < h - 1 and x > 0 and x < w - 1
+            for dy in range(-1, 2):
+                yy = min(max(y + dy, 0), h - 1)
+                for dx in range(-1, 2):
+                    xx = min(max(x + dx, 0), w - 1)
+                    if mask[yy, xx]:
+                        t = lum[yy, xx]
+                        if np.isnan(t):
+                            nan = True
+                        lo = t if t < lo else lo
+                        hi = t if t > hi else hi
+                        whole = whole and np.isfinite(t)
+                    else:
+                        whole = False
+            if nan or not (v - lo > limit or hi - v > limit):
+                continue
+            if whole:  # the row medians, in lum's dtype as numpy's minimum and maximum give them
+                rlo = v
+                rhi = v
+                for dy in range(-1, 2):
+                    a, b, c = lum[y + dy, x - 1], lum[y + dy, x], lum[y + dy, x + 1]
+                    r = max(min(a, b), min(max(a, b), c))
+                    rlo = r if dy == -1 or r < rlo else rlo
+                    rhi = r if dy == -1 or r > rhi else rhi
+                if not (v - rlo > limit or rhi - v > limit):
+                    continue
+            n = 0
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    yy, xx = y + dy, x + dx
+                    if 0 <= yy < h and 0 <= xx < w and mask[yy, xx] and not np.isnan(lum[yy, xx]):
+                        window[n] = lum[yy, xx]
+                        n += 1
+            ordered = np.sort(window[:n])
+            upper = n // 2
+            lower = upper if n % 2 == 1 else upper - 1
+            median = (ordered[lower] + ordered[upper]) / 2.0
+            out[y, x] = abs(np.float64(v) - median) > limit64
+
+
+@compiled
 def fill_clipped(box, unknown, values, lo, hi):
     """box[unknown] = np.clip(values, lo, hi) for a (H, W, C) box of any strides, values (M, C)
     in the row-major order of the unknown texels and bounds (C,): numpy's clip of each value,
@@ -392,6 +484,8 @@ __all__ = [
     "bilinear_taps",
     "compiled",
     "fill_clipped",
+    "local_mean_residuals",
+    "outlier_pixels",
     "ransac_scores",
     "ray_taps",
     "roi_features",

@@ -97,11 +97,85 @@ def test_disk_peak_is_the_max_over_disk_pixels():
     assert np.array_equal(_disk_peak(image, disk), image[disk_mask(disk)].max(axis=0))
 
 
-def test_eroded_equals_binary_erosion():
-    rng = np.random.default_rng(5)
-    for shape in ((1, 1), (2, 6), (3, 3), (31, 17), (64, 64)):
-        mask = rng.uniform(size=shape) > 0.15
-        assert np.array_equal(lobes._eroded(mask), ndimage.binary_erosion(mask, iterations=1)), shape
+def _noise_sigma_numpy(lum, mask):
+    """The numpy form lobes.noise_sigma replaced (its residuals are the compiled loop's)."""
+    inner = ndimage.binary_erosion(mask)
+    total = conventions.window_reduce(np.where(mask, lum, 0.0).astype(np.float64), np.add, 3)[inner]
+    count = conventions.window_reduce(mask.astype(np.float64), np.add, 3)[inner]
+    res = lum[inner] - total / np.maximum(count, 1e-9)
+    if res.size < 16:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(res - np.median(res))))
+
+
+def _outlier_mask_numpy(lum, mask, sigma):
+    """The numpy form lobes.outlier_mask replaced: candidates by separable bounds, then the
+    exact median of the candidates' windows."""
+    peak = float(np.max(np.abs(lum), where=mask, initial=0.0)) if mask.any() else 1.0
+    limit = lobes.OUTLIER_NOISE * max(sigma, 1e-3 * peak)
+    window_reduce = conventions.window_reduce
+    low = window_reduce(np.where(mask, lum, np.inf), np.minimum, 3)
+    high = window_reduce(np.where(mask, lum, -np.inf), np.maximum, 3)
+    candidate = mask & ((lum - low > limit) | (high - lum > limit))
+    whole = window_reduce(mask & np.isfinite(lum), np.minimum, 3, cval=False)
+    if whole.any():
+        p = np.pad(lum, 1, mode="edge")
+        left, mid, right = p[:, :-2], p[:, 1:-1], p[:, 2:]
+        row_median = np.maximum(np.minimum(left, mid), np.minimum(np.maximum(left, mid), right))
+        lo = np.minimum(np.minimum(row_median[:-2], row_median[1:-1]), row_median[2:])
+        hi = np.maximum(np.maximum(row_median[:-2], row_median[1:-1]), row_median[2:])
+        candidate &= ~whole | (lum - lo > limit) | (hi - lum > limit)
+    rows, cols = np.nonzero(candidate)
+    out = np.zeros(mask.shape, bool)
+    if rows.size == 0:
+        return out
+    padded, inside = np.pad(lum, 1), np.pad(mask, 1)
+    taps = [(rows + dy, cols + dx) for dy in range(3) for dx in range(3)]
+    window = np.stack([padded[t] for t in taps], axis=1).astype(np.float64)
+    usable = np.stack([inside[t] for t in taps], axis=1) & ~np.isnan(window)
+    window = np.sort(np.where(usable, window, np.inf), axis=1)
+    counts = np.count_nonzero(usable, axis=1)
+    upper = counts // 2
+    lower = np.where(counts % 2 == 1, upper, upper - 1)
+    pick = np.arange(rows.size)
+    median = (window[pick, lower] + window[pick, upper]) / 2.0
+    far = np.abs(lum[rows, cols] - median) > limit
+    out[rows[far], cols[far]] = True
+    return out
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_noise_and_outliers_compiled_equal_the_numpy_forms(dtype):
+    """Bit for bit on smooth, noisy, 8-bit-quantised and real-component images, with hot and
+    dead pixels, NaN and infinite values, holes in the mask and masks touching the border."""
+    rng = np.random.default_rng(8)
+    disk = Disk(cx=30.0, cy=27.0, r=26.0, width=61, height=56)
+    images = [
+        ndimage.gaussian_filter(rng.uniform(size=(56, 61)), 2.0) + rng.normal(0.0, 0.003, (56, 61)),
+        np.round(ndimage.gaussian_filter(rng.uniform(size=(56, 61)), 1.5) * 255) / 255,  # ties
+        rng.uniform(size=(56, 61)) ** 3,
+        luminance(generate("sharp-noisy-8-bit", 61)[:56]),
+    ]
+    masks = [disk_mask(disk), rng.uniform(size=(56, 61)) > 0.1, np.ones((56, 61), bool)]
+    for lum in images:
+        lum = lum.astype(dtype)
+        lum[20, 25], lum[30, 33], lum[5, 5] = 3.0, 0.0, -1.0
+        for mask in masks:
+            for special in (None, np.nan, np.inf):
+                image = lum.copy()
+                if special is not None:
+                    image[28, 28] = special
+                    image[0, 3] = special
+                sigma = lobes.noise_sigma(image, mask)
+                with np.errstate(invalid="ignore"):  # inf - inf in the numpy form
+                    want = _noise_sigma_numpy(image, mask)
+                assert sigma == want or (np.isnan(sigma) and np.isnan(want)), (special, sigma, want)
+                for s in (sigma, 0.01, 0.0):
+                    if not np.isfinite(s):
+                        continue
+                    with np.errstate(invalid="ignore"):
+                        want = _outlier_mask_numpy(image, mask, s)
+                    assert np.array_equal(lobes.outlier_mask(image, mask, s), want), (special, s)
 
 
 def _peaks_reference(image, disk, trusted, count):

@@ -85,7 +85,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import ndimage, optimize
 
-from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv, window_reduce
+from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv
 from clmatcap.decompose.lobe_loops import (
     active_set_nnls,
     amplitude_weighted,
@@ -93,6 +93,7 @@ from clmatcap.decompose.lobe_loops import (
     lobe_exponents,
     lobe_slopes,
 )
+from clmatcap.loops import local_mean_residuals, outlier_pixels
 
 log = logging.getLogger(__name__)
 
@@ -187,22 +188,11 @@ def _warp(theta: np.ndarray, nu: float, out: tuple[np.ndarray, ...] | None = Non
     return _Warp(sin_t, cos_t, (1.0 + mu) ** 2 * nu, dt, dvar)
 
 
-def _eroded(mask: np.ndarray) -> np.ndarray:
-    """``ndimage.binary_erosion(mask)`` (the 4-neighbour cross, the outside false), by slicing."""
-    out = np.zeros_like(mask, dtype=bool)
-    if mask.shape[0] > 2 and mask.shape[1] > 2:
-        m = mask.astype(bool, copy=False)
-        out[1:-1, 1:-1] = m[1:-1, 1:-1] & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
-    return out
-
-
 def noise_sigma(lum: np.ndarray, mask: np.ndarray) -> float:
     """Robust noise level: 1.4826 MAD of the residual to the 3×3 mean (inside the mask)."""
-    inner = _eroded(mask)
-    # the mean over the window's pixels in the mask, read on the eroded mask only
-    total = window_reduce(np.where(mask, lum, 0.0).astype(np.float64), np.add, 3)[inner]
-    count = window_reduce(mask.astype(np.float64), np.add, 3)[inner]
-    res = lum[inner] - total / np.maximum(count, 1e-9)
+    lum = np.ascontiguousarray(lum)
+    res = np.empty(lum.size, np.float64)
+    res = res[: local_mean_residuals(lum, np.ascontiguousarray(mask, dtype=bool), res)]
     if res.size < 16:
         return 0.0
     return float(1.4826 * np.median(np.abs(res - np.median(res))))
@@ -229,43 +219,17 @@ def outlier_mask(lum: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
     of its three row medians (each row median has two of its row's values
     above it and the others' medians two more each, so at least six of the
     nine are above the smallest; likewise below the largest).  Only pixels
-    that far from those bounds (cheap, separable filters) can qualify; the
-    exact median is taken for those alone.  On the bench's real art at 400²
-    the row medians leave 45-60% of the candidates the minimum and maximum do.
+    that far from those bounds can qualify; the exact median is taken for
+    those alone, in one compiled pass (:func:`clmatcap.loops.outlier_pixels`,
+    the same pixels as the numpy form it replaced, at a fifth of its cost).
     """
     peak = float(np.max(np.abs(lum), where=mask, initial=0.0)) if mask.any() else 1.0
     scale = max(sigma, 1e-3 * peak)
     limit = OUTLIER_NOISE * scale
-    low = window_reduce(np.where(mask, lum, np.inf), np.minimum, 3)
-    high = window_reduce(np.where(mask, lum, -np.inf), np.maximum, 3)
-    candidate = mask & ((lum - low > limit) | (high - lum > limit))
-    whole = window_reduce(mask & np.isfinite(lum), np.minimum, 3, cval=False)
-    if whole.any():
-        p = np.pad(lum, 1, mode="edge")
-        left, mid, right = p[:, :-2], p[:, 1:-1], p[:, 2:]
-        row_median = np.maximum(np.minimum(left, mid), np.minimum(np.maximum(left, mid), right))
-        lo = np.minimum(np.minimum(row_median[:-2], row_median[1:-1]), row_median[2:])
-        hi = np.maximum(np.maximum(row_median[:-2], row_median[1:-1]), row_median[2:])
-        candidate &= ~whole | (lum - lo > limit) | (hi - lum > limit)
-    rows, cols = np.nonzero(candidate)
-    out = np.zeros(mask.shape, bool)
-    if rows.size == 0:
-        return out
-    # The 3×3 windows of the candidates only, pixels outside the mask (or NaN) sorted last (as +inf),
-    # and the median of the rest as numpy's nanmedian takes it: the mean of the two middle
-    # values (twice the one for an odd count), at a tenth of its cost.
-    padded, inside = np.pad(lum, 1), np.pad(mask, 1)
-    taps = [(rows + dy, cols + dx) for dy in range(3) for dx in range(3)]
-    window = np.stack([padded[t] for t in taps], axis=1).astype(np.float64)
-    usable = np.stack([inside[t] for t in taps], axis=1) & ~np.isnan(window)
-    window = np.sort(np.where(usable, window, np.inf), axis=1)
-    counts = np.count_nonzero(usable, axis=1)
-    high = counts // 2
-    low = np.where(counts % 2 == 1, high, high - 1)
-    pick = np.arange(rows.size)
-    median = (window[pick, low] + window[pick, high]) / 2.0
-    far = np.abs(lum[rows, cols] - median) > limit
-    out[rows[far], cols[far]] = True
+    lum = np.ascontiguousarray(lum)
+    out = np.zeros(lum.shape, bool)
+    # the bounds' test in lum's dtype (numpy casts a Python float to it), the median's in float64
+    outlier_pixels(lum, np.ascontiguousarray(mask, dtype=bool), lum.dtype.type(limit), float(limit), out)
     return out
 
 
