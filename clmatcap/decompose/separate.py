@@ -72,8 +72,11 @@ SOURCES = ("trusted", "all")
 BOX_SLACK = 4e-6
 REFERENCE_LOCAL = 64
 TILE_LOCAL = 8
-# block_incumbents and block_candidates take a super-block's blocks (at most SUPER_BLOCKS) per work item
+# block_incumbents and block_candidates take a super-block's blocks (at most SUPER_BLOCKS) per work item,
+# as the lanes of 16-wide vectors (kernels/separate.cl defines SUPER_BLOCKS 16 to match)
 SUPER_BLOCKS = SUPER * SUPER
+if SUPER_BLOCKS != 16:
+    raise ImportError(f"clmatcap.decompose.blocks.SUPER must be 4 (16 lanes per super-block), got {SUPER}")
 CANDIDATE_LOCAL = 4
 # Room for the candidate lists (an int per entry): query blocks are run in
 # chunks whose lists fit, so memory stays fixed whatever the image size.
