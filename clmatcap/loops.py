@@ -444,17 +444,21 @@ def outlier_pixels(lum, mask, limit, limit64, out):
                     rhi = r if dy == -1 or r > rhi else rhi
                 if not (v - rlo > limit or rhi - v > limit):
                     continue
-            n = 0
+            n = 0  # the window's usable values, kept in order by insertion (np.sort compiles slowly)
             for dy in range(-1, 2):
                 for dx in range(-1, 2):
                     yy, xx = y + dy, x + dx
                     if 0 <= yy < h and 0 <= xx < w and mask[yy, xx] and not np.isnan(lum[yy, xx]):
-                        window[n] = lum[yy, xx]
+                        t = np.float64(lum[yy, xx])
+                        at = n
+                        while at > 0 and window[at - 1] > t:
+                            window[at] = window[at - 1]
+                            at -= 1
+                        window[at] = t
                         n += 1
-            ordered = np.sort(window[:n])
             upper = n // 2
             lower = upper if n % 2 == 1 else upper - 1
-            median = (ordered[lower] + ordered[upper]) / 2.0
+            median = (window[lower] + window[upper]) / 2.0
             out[y, x] = abs(np.float64(v) - median) > limit64
 
 
