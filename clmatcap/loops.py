@@ -398,16 +398,75 @@ def local_mean_residuals(lum, mask, out):
 
 
 @compiled
+def _window_bounds(lum, mask, y, x):
+    """The 3×3 window's minimum and maximum over the mask (the image's edge repeated beyond it),
+    in lum's dtype; whether a NaN is among them; whether the whole window is in the image, the
+    mask and finite."""
+    h, w = lum.shape
+    v = lum[y, x]
+    lo, hi = v, v
+    nan = False
+    whole = 0 < y < h - 1 and 0 < x < w - 1
+    for dy in range(-1, 2):
+        yy = min(max(y + dy, 0), h - 1)
+        for dx in range(-1, 2):
+            xx = min(max(x + dx, 0), w - 1)
+            if not mask[yy, xx]:
+                whole = False
+                continue
+            t = lum[yy, xx]
+            nan = nan or np.isnan(t)
+            lo = t if t < lo else lo
+            hi = t if t > hi else hi
+            whole = whole and np.isfinite(t)
+    return lo, hi, nan, whole
+
+
+@compiled
+def _row_median_bounds(lum, y, x):
+    """The smallest and largest of the 3×3 window's row medians (the window inside the image),
+    in lum's dtype as numpy's minimum and maximum give them."""
+    rlo = rhi = lum[y, x]
+    for dy in range(-1, 2):
+        a, b, c = lum[y + dy, x - 1], lum[y + dy, x], lum[y + dy, x + 1]
+        r = max(min(a, b), min(max(a, b), c))
+        rlo = r if dy == -1 or r < rlo else rlo
+        rhi = r if dy == -1 or r > rhi else rhi
+    return rlo, rhi
+
+
+@compiled
+def _window_median(lum, mask, y, x, window):
+    """The median of the 3×3 window's mask values that are not NaN, in float64: the mean of the
+    middle two, or twice the middle one, as numpy's nanmedian takes it.  The values are kept
+    in order by insertion (np.sort compiles slowly)."""
+    h, w = lum.shape
+    n = 0
+    for yy in range(max(y - 1, 0), min(y + 1, h - 1) + 1):
+        for xx in range(max(x - 1, 0), min(x + 1, w - 1) + 1):
+            if mask[yy, xx] and not np.isnan(lum[yy, xx]):
+                t = np.float64(lum[yy, xx])
+                at = n
+                while at > 0 and window[at - 1] > t:
+                    window[at] = window[at - 1]
+                    at -= 1
+                window[at] = t
+                n += 1
+    upper = n // 2
+    lower = upper if n % 2 == 1 else upper - 1
+    return (window[lower] + window[upper]) / 2.0
+
+
+@compiled
 def outlier_pixels(lum, mask, limit, limit64, out):
     """:func:`clmatcap.decompose.lobes.outlier_mask` into out (H, W) bool, set where a mask pixel
     lies more than the limit from the median of its 3×3 window's mask pixels.
 
     As the numpy form: a pixel is a candidate when its value less the window's minimum, or the
-    maximum less its value, exceeds ``limit`` (in lum's dtype; the window over the mask, the
-    image's edge repeated beyond it, a NaN there making no candidate) and, where the whole
-    window is in the mask and finite, also the same against the smallest and largest of its
-    three row medians; a candidate's median is the mean of the middle two (or twice the middle
-    one) of its window's mask values that are not NaN, in float64, against ``limit64``."""
+    maximum less its value, exceeds ``limit`` (in lum's dtype; a NaN in the window making no
+    candidate) and, where the whole window is in the mask and finite, also the same against
+    the smallest and largest of its three row medians; a candidate is an outlier when it lies
+    more than ``limit64`` from its window's median, in float64."""
     h, w = lum.shape
     window = np.empty(9, np.float64)
     for y in range(h):
@@ -415,51 +474,14 @@ def outlier_pixels(lum, mask, limit, limit64, out):
             if not mask[y, x]:
                 continue
             v = lum[y, x]
-            lo = v
-            hi = v
-            nan = False
-            whole = y > 0 and y < h - 1 and x > 0 and x < w - 1
-            for dy in range(-1, 2):
-                yy = min(max(y + dy, 0), h - 1)
-                for dx in range(-1, 2):
-                    xx = min(max(x + dx, 0), w - 1)
-                    if mask[yy, xx]:
-                        t = lum[yy, xx]
-                        if np.isnan(t):
-                            nan = True
-                        lo = t if t < lo else lo
-                        hi = t if t > hi else hi
-                        whole = whole and np.isfinite(t)
-                    else:
-                        whole = False
+            lo, hi, nan, whole = _window_bounds(lum, mask, y, x)
             if nan or not (v - lo > limit or hi - v > limit):
                 continue
-            if whole:  # the row medians, in lum's dtype as numpy's minimum and maximum give them
-                rlo = v
-                rhi = v
-                for dy in range(-1, 2):
-                    a, b, c = lum[y + dy, x - 1], lum[y + dy, x], lum[y + dy, x + 1]
-                    r = max(min(a, b), min(max(a, b), c))
-                    rlo = r if dy == -1 or r < rlo else rlo
-                    rhi = r if dy == -1 or r > rhi else rhi
+            if whole:
+                rlo, rhi = _row_median_bounds(lum, y, x)
                 if not (v - rlo > limit or rhi - v > limit):
                     continue
-            n = 0  # the window's usable values, kept in order by insertion (np.sort compiles slowly)
-            for dy in range(-1, 2):
-                for dx in range(-1, 2):
-                    yy, xx = y + dy, x + dx
-                    if 0 <= yy < h and 0 <= xx < w and mask[yy, xx] and not np.isnan(lum[yy, xx]):
-                        t = np.float64(lum[yy, xx])
-                        at = n
-                        while at > 0 and window[at - 1] > t:
-                            window[at] = window[at - 1]
-                            at -= 1
-                        window[at] = t
-                        n += 1
-            upper = n // 2
-            lower = upper if n % 2 == 1 else upper - 1
-            median = (window[lower] + window[upper]) / 2.0
-            out[y, x] = abs(np.float64(v) - median) > limit64
+            out[y, x] = abs(np.float64(v) - _window_median(lum, mask, y, x, window)) > limit64
 
 
 @compiled
