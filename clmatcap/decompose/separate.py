@@ -83,7 +83,7 @@ CANDIDATE_LOCAL = 4
 CANDIDATE_SLAB_BYTES = 64 << 20
 # Room per list in the first pass: most lists hold a few dozen blocks; the
 # few longer ones are made again with more room (Morphology._dilate).
-LIST_CAP = 1024
+LIST_CAP = 4096
 
 
 class Morphology:
@@ -100,6 +100,10 @@ class Morphology:
         self.last_candidate_fraction = float("nan")
         self.last_work: dict[str, float] = {}  # fractions of block pairs: listed, tested, evaluated
         self.last_rerun = 0  # lists made again with more room in the last dilation
+        # the candidate lists' slab, kept from one dilation to the next (a new one per dilation
+        # was new memory, whose first touch costs page faults, for every file)
+        self.candidates: cl.Buffer | None = None
+        self.candidates_room = 0
 
     def _buffer(self, array: np.ndarray) -> cl.Buffer:
         return cl.Buffer(
@@ -411,8 +415,6 @@ class _Lists:
         self.count_buf = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * nblocks)
         self.work_buf = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * 2 * nblocks)
         self.out_buf = self.morph._new(3 * nblocks * self.geo.slots)
-        self._room = 0
-        self._candidates = None
 
     def lists(self, supers: np.ndarray, cap: int) -> None:
         """List and evaluate the blocks of ``supers`` (super-block ids) with room for ``cap``
@@ -420,9 +422,11 @@ class _Lists:
         morph, geo, buffers, s = self.morph, self.geo, self.buffers, self.stats
         per_chunk = max(1, CANDIDATE_SLAB_BYTES // (4 * SUPER_BLOCKS * cap))
         room = SUPER_BLOCKS * cap * min(per_chunk, supers.size)
-        if room > self._room:
-            self._candidates = cl.Buffer(morph.ctx, cl.mem_flags.READ_WRITE, 4 * room)
-            self._room = room
+        if room > morph.candidates_room:
+            morph.candidates = None  # the old slab goes first
+            morph.candidates = cl.Buffer(morph.ctx, cl.mem_flags.READ_WRITE, 4 * room)
+            morph.candidates_room = room
+        candidates = morph.candidates
         supers_buf = morph._buffer(supers.astype(np.int32))
         sbox, hbox, gbox = self.group_boxes
         for s0 in range(0, supers.size, per_chunk):
@@ -473,7 +477,7 @@ class _Lists:
                 buffers["gstart"],
                 gbox,
                 self.count_buf,
-                self._candidates,
+                candidates,
             )
             morph.kernels["dilate_blocks"](
                 morph.queue,
@@ -496,7 +500,7 @@ class _Lists:
                 self.strip_buf,
                 np.int32(cap),
                 self.count_buf,
-                self._candidates,
+                candidates,
                 self.incumbent,
                 self.out_buf,
                 self.work_buf,
