@@ -713,6 +713,18 @@ __kernel void dilate_blocks(const int n, const int nblocks, __global const int *
     work[2 * t + 1] = evaluated;
 }
 
+/* The erosion's reciprocals, out = 1 / w on disk slots (nz > 0) and 0 in the padding, for
+ * the 3 channels of n slots: one work item per slot.  1 / 0 is +inf. */
+__kernel void reciprocal_inside(const int n, __global const float *nz, __global const float *w,
+                                __global float *out)
+{
+    const int q = get_global_id(0);
+    if (q >= n) return;
+    const int inside = nz[q] > 0.0f;
+    for (int c = 0; c < 3; ++c)
+        out[c * n + q] = inside ? 1.0f / w[c * n + q] : 0.0f;
+}
+
 /* One work item per block k: per channel the largest value (ext), the normal
  * of the pixel holding it (ext_n, first in slot order on ties) and the
  * smallest (own), over the block's count[k] pixels of the padded layout. */

@@ -351,7 +351,31 @@ def test_boxes_hold_the_erosions_reciprocals(ctx):
     disk = Disk.inscribed(size, size)
     geo = disk_geometry(disk)
     rgb = (np.random.default_rng(0).random((size, size, 3)) ** 3.0).astype(np.float32)
-    _assert_boxes_hold(ctx, geo, sep.Morphology._reciprocal(geo.gather(rgb), geo))
+    _assert_boxes_hold(ctx, geo, _reciprocal_numpy(geo.gather(rgb), geo))
+
+
+def _reciprocal_numpy(w, geo):
+    """1 / w on disk slots, 0 in the padding (1 / 0 and 1 / denormal are +inf)."""
+    inside = geo.padded_normals[2] > 0.0
+    out = np.zeros_like(w)
+    with np.errstate(divide="ignore", over="ignore"):
+        np.divide(np.float32(1.0), w, out=out, where=inside[None, :])
+    return out
+
+
+def test_device_reciprocal_is_numpys(ctx):
+    """The erosion's reciprocals, taken on the device so the values stay there between the
+    erosion and the dilation, are numpy's: zeros give +inf, denormals +inf, padding 0."""
+    size = 37
+    geo = disk_geometry(Disk.inscribed(size, size))
+    rng = np.random.default_rng(3)
+    w = geo.gather((rng.random((size, size, 3)) ** 4.0).astype(np.float32))
+    w[:, ::7] = 0.0
+    w[:, 3::11] = np.float32(1e-40)
+    w[:, 5::13] = np.nan
+    morph = sep._morphology(ctx)
+    got = morph._download(morph._reciprocal(morph._buffer(w), geo), geo)
+    np.testing.assert_array_equal(got, _reciprocal_numpy(w, geo))
 
 
 def test_box_bound_prunes_smooth_shading(ctx):

@@ -149,14 +149,16 @@ class Morphology:
         values = np.ascontiguousarray(values, dtype=np.float32)
         if method == "reference":
             return self._reference(op, values, geo)
-        w = geo.padded(values)
+        w = self._buffer(geo.padded(values))
         out = self._erode(w, geo) if op == "erode" else self._dilate(w, geo)
-        return geo.compact(out)
+        return geo.compact(self._download(out, geo))
 
     def opening(self, values: np.ndarray, geo: DiskGeometry) -> tuple[np.ndarray, np.ndarray]:
-        """(eroded, opened) of padded values (3, K·slots) by the block method, padded."""
-        eroded = self._erode(values, geo)
-        return eroded, self._dilate(eroded, geo)
+        """(eroded, opened) of padded values (3, K·slots) by the block method, padded.  The
+        values stay on the device from the erosion's first reciprocal to the opening."""
+        eroded = self._erode(self._buffer(values), geo)
+        opened = self._dilate(eroded, geo)
+        return self._download(eroded, geo), self._download(opened, geo)
 
     def _reference(self, op: str, values: np.ndarray, geo: DiskGeometry) -> np.ndarray:
         buffers = self._geometry(geo)
@@ -178,21 +180,32 @@ class Morphology:
         cl.enqueue_copy(self.queue, out, out_buf)
         return out
 
-    # -- block method: padded host arrays (3, K·slots) in and out -------------
+    # -- block method: padded values (3, K·slots) in device buffers -------------
 
     def _new(self, floats: int) -> cl.Buffer:
         return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * floats)
 
-    @staticmethod
-    def _reciprocal(w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
-        """w -> 1 / w on disk pixels, padding stays 0 (the erosion as a dilation of reciprocals)."""
-        inside = geo.padded_normals[2] > 0.0
-        out = np.zeros_like(w)
-        with np.errstate(divide="ignore", over="ignore"):  # 1/0 and 1/denormal are +inf, as on the device
-            np.divide(np.float32(1.0), w, out=out, where=inside[None, :])
+    def _download(self, buf: cl.Buffer, geo: DiskGeometry) -> np.ndarray:
+        out = np.empty((3, geo.nblocks * geo.slots), dtype=np.float32)
+        cl.enqueue_copy(self.queue, out, buf)
         return out
 
-    def _erode(self, v: np.ndarray, geo: DiskGeometry) -> np.ndarray:
+    def _reciprocal(self, w: cl.Buffer, geo: DiskGeometry) -> cl.Buffer:
+        """w -> 1 / w on disk pixels, padding stays 0 (the erosion as a dilation of reciprocals)."""
+        n = geo.nblocks * geo.slots
+        out = self._new(3 * n)
+        self.kernels["reciprocal_inside"](
+            self.queue,
+            (round_up(n, REFERENCE_LOCAL),),
+            (REFERENCE_LOCAL,),
+            np.int32(n),
+            self._geometry(geo)["pnz"],
+            w,
+            out,
+        )
+        return out
+
+    def _erode(self, v: cl.Buffer, geo: DiskGeometry) -> cl.Buffer:
         """erode(v) = 1 / D(1 / v): see dilate_blocks in kernels/separate.cl."""
         return self._reciprocal(self._dilate(self._reciprocal(v, geo), geo), geo)
 
@@ -341,8 +354,9 @@ class Morphology:
         )
         return incumbent
 
-    def _dilate(self, w: np.ndarray, geo: DiskGeometry) -> np.ndarray:
-        """D(w)(p) = max_q w_q (n_p·n_q) by branch and bound, w ≥ 0 (+inf allowed), padded layout.
+    def _dilate(self, w_buf: cl.Buffer, geo: DiskGeometry) -> cl.Buffer:
+        """D(w)(p) = max_q w_q (n_p·n_q) by branch and bound, w ≥ 0 (+inf allowed), padded layout,
+        on the device.
 
         Query super-blocks run in chunks whose candidate lists, ``LIST_CAP``
         each, fit in ``CANDIDATE_SLAB_BYTES``, so memory grows with the
@@ -352,8 +366,7 @@ class Morphology:
         their super-blocks.
         """
         buffers = self._geometry(geo)
-        nblocks, n = geo.nblocks, geo.nblocks * geo.slots
-        w_buf = self._buffer(w)
+        nblocks = geo.nblocks
         s = self._group_stats(geo, w_buf)
         box_buf, strip_buf = self._boxes(geo, w_buf)
         sbox_buf, hbox_buf, gbox_buf = self._group_boxes(geo, s, box_buf)
@@ -391,9 +404,7 @@ class Morphology:
             *(100 * v for v in self.last_work.values()),
             self.last_rerun,
         )
-        out = np.empty((3, n), dtype=np.float32)
-        cl.enqueue_copy(self.queue, out, run.out_buf)
-        return out
+        return run.out_buf
 
 
 @dataclass
