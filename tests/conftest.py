@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
 from clmatcap.opencl.device import get_context
+
+# No fit helper process for every in-process batch and bench of the suite (each would start a
+# Python); tests/test_fit_helper.py starts its own.
+os.environ["CLMATCAP_FIT_HELPER"] = "0"
 
 SHARED_MATCAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "matcaps"
 

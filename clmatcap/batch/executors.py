@@ -32,13 +32,24 @@ class WorkerLost(Exception):
 
 
 class InProcessExecutor:
-    """Converts in the calling process, one file at a time (``--jobs 1``)."""
+    """Converts in the calling process, one file at a time (``--jobs 1``).
+
+    With ``fit_helper``, the lobe fit's independent refinements go to a helper
+    process on the core that would otherwise wait (:mod:`clmatcap.decompose.fit_helper`;
+    the same outputs).  Its start-up costs about a second of that core, so
+    :func:`make_executor` asks for it only for more than one file.
+    """
 
     kind = "in-process"
 
-    def __init__(self, device: str | None = None):
+    def __init__(self, device: str | None = None, *, fit_helper: bool = False):
         self.device = device
         self.workers = 1
+        self._helper = None
+        if fit_helper:
+            from clmatcap.decompose import fit_helper as helpers
+
+            self._helper = None if helpers.current() else helpers.start()
 
     def describe(self) -> dict:
         return {"kind": self.kind, "workers": 1}
@@ -58,7 +69,11 @@ class InProcessExecutor:
         pass
 
     def close(self, *, cancel: bool = False) -> None:
-        pass
+        if self._helper is not None:  # only the helper this executor started
+            from clmatcap.decompose import fit_helper
+
+            fit_helper.stop()
+            self._helper = None
 
 
 class ProcessExecutor:
@@ -221,7 +236,8 @@ def make_executor(
     device : str, optional
         OpenCL device spec for the workers.
     todo : int, optional
-        Files to convert: no more workers than that are started.
+        Files to convert: no more workers than that are started, and one file
+        converts without the fit helper.
     """
     if scheduler:
         return DaskExecutor(scheduler, device)
@@ -229,7 +245,7 @@ def make_executor(
     if todo is not None:
         jobs = max(1, min(jobs, todo))
     if jobs == 1:
-        return InProcessExecutor(device)
+        return InProcessExecutor(device, fit_helper=todo is None or todo > 1)
     cores = default_jobs()
     return ProcessExecutor(jobs, device, threads=max(1, cores // jobs))
 

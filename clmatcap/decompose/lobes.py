@@ -86,6 +86,7 @@ import numpy as np
 from scipy import ndimage, optimize
 
 from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv
+from clmatcap.decompose import fit_helper
 from clmatcap.decompose.lobe_loops import (
     active_set_nnls,
     amplitude_weighted,
@@ -370,7 +371,7 @@ class _Model:
     """
 
     def __init__(self, theta, phi, data, filters, weight_scale):
-        self.theta, self.data = theta, data
+        self.theta, self.phi, self.data = theta, phi, data
         self._azimuth = np.stack([np.cos(phi), np.sin(phi)])  # (2, N)
         self._warps: dict[float, _Warp] = {}
         self.filters = filters
@@ -605,6 +606,45 @@ def _least_squares(model: _Model, z0: np.ndarray, free: np.ndarray | None = None
     return res
 
 
+def _answer(pending: fit_helper.Pending | None, model: _Model, z0: np.ndarray, free, tol: float):
+    """The refinement ``_least_squares(model, z0, free, tol=tol)``: the fit helper's answer when it
+    was handed to it (``pending``), else (or when the helper was lost) made here."""
+    if pending is not None:
+        try:
+            return pending.result()
+        except fit_helper.HelperLost:
+            pass
+    return _least_squares(model, z0, free, tol=tol)
+
+
+def _costs(model: _Model, zs: list[np.ndarray]) -> list[float]:
+    """``model.cost`` at each z: the second half handed to the fit helper, when it can take it,
+    while this process does the first."""
+    helper = fit_helper.current()
+    half = len(zs) // 2
+    pending = helper.try_costs(model, zs[half:]) if helper is not None and half else None
+    mine = [model.cost(z) for z in (zs[:half] if pending is not None else zs)]
+    if pending is None:
+        return mine
+    try:
+        return mine + pending.result()
+    except fit_helper.HelperLost:
+        return mine + [model.cost(z) for z in zs[half:]]
+
+
+def _refine_each(model: _Model, starts: list[np.ndarray], tol: float = SEARCH_TOL) -> list:
+    """``_least_squares`` from each start, in order: the last ones handed to the fit helper while
+    this process refines the first (the same answers, :mod:`clmatcap.decompose.fit_helper`)."""
+    helper = fit_helper.current()
+    ahead: dict[int, fit_helper.Pending] = {}
+    for i in range(len(starts) - 1, 0, -1) if helper is not None else ():
+        pending = helper.try_refine(model, starts[i], None, tol)
+        if pending is None:  # not ready or busy: this process refines the rest
+            break
+        ahead[i] = pending
+    return [_answer(ahead.get(i), model, z, None, tol) for i, z in enumerate(starts)]
+
+
 class _Search:
     """The steps of the fit's search over basins (module docstring, "Fit").
 
@@ -658,19 +698,20 @@ class _Search:
             z = res.x.copy()
             z[low] = m.unparams(np.array([nu_l if f == "low" else 0.01 for f in self.filters]))[low]
             grid.append(z)
-        starts = sorted(grid, key=m.cost)[:STARTS_REFINED]
-        found = [r for r in (_least_squares(m, z, tol=SEARCH_TOL) for z in starts) if r is not None]
+        starts = [grid[i] for i in np.argsort(_costs(m, grid), kind="stable")[:STARTS_REFINED]]
+        found = [r for r in _refine_each(m, starts) if r is not None]
         return min(found, key=lambda r: r.cost, default=None)
 
-    def _hold(self, hold: float, angles: np.ndarray, best):
-        """Step (1) at one held ν_low, then the scans (2)-(3); the best fit so far."""
+    def _placing(self, hold: float, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The start and the free parameters of step (1) at one held ν_low."""
         low = self.filters.index("low")
-        placed = _least_squares(
-            self.model,
-            self.start(hold, angles),
-            free=np.arange(angles.size + self.model.nfilt) != low,
-            tol=SEARCH_TOL,
-        )
+        return self.start(hold, angles), np.arange(angles.size + self.model.nfilt) != low
+
+    def _hold(self, hold: float, angles: np.ndarray, best, ahead: fit_helper.Pending | None = None):
+        """Step (1) at one held ν_low (``ahead``: its refinement, handed to the fit helper
+        beforehand), then the scans (2)-(3); the best fit so far."""
+        z0, free = self._placing(hold, angles)
+        placed = _answer(ahead, self.model, z0, free, SEARCH_TOL)
         if placed is None:
             return best
         if best is None or placed.cost < best.cost:
@@ -688,9 +729,15 @@ class _Search:
         """Steps (1)-(3) from lights at ``angles``; the best refinement, or None."""
         if "low" not in self.filters:
             return _least_squares(self.model, self.start(NU_LOW_HOLDS[0], angles), tol=SEARCH_TOL)
+        # The later holds' placements do not depend on the first's outcome: the fit helper, if
+        # there is one, starts the second while this process does the first.
+        helper = fit_helper.current()
+        ahead = {}
+        if helper is not None and len(NU_LOW_HOLDS) > 1:
+            ahead[1] = helper.try_refine(self.model, *self._placing(NU_LOW_HOLDS[1], angles), SEARCH_TOL)
         best = None
-        for hold in NU_LOW_HOLDS:
-            best = self._hold(hold, angles, best)
+        for i, hold in enumerate(NU_LOW_HOLDS):
+            best = self._hold(hold, angles, best, ahead.get(i))
             if best is None:
                 continue
             if self.settled(best) or not RETRY_BAND[0] < self.unexplained(best) < RETRY_BAND[1]:
@@ -839,7 +886,9 @@ def fit_lobes(
     model = _Model(theta, phi, data, tuple(filters), weight_scale)
     # The search over basins runs on every other sample, the final refinement on all of them.
     thin = slice(None, None, 2) if data.size >= 2 * SEARCH_SAMPLES_MIN else slice(None)
-    coarse = _Model(theta[thin], phi[thin], data[thin], tuple(filters), weight_scale)
+    # contiguous, as the fit helper receives them
+    samples = (np.ascontiguousarray(a[thin]) for a in (theta, phi, data))
+    coarse = _Model(*samples, tuple(filters), weight_scale)
     search = _Search(coarse, sigma, nu_high)
     best = search.run(angles0)
     if (

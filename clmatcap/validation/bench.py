@@ -21,6 +21,7 @@ absent.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import statistics
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from clmatcap.conventions import Disk, disk_normals
+from clmatcap.decompose import fit_helper
 
 log = logging.getLogger(__name__)
 
@@ -217,6 +219,16 @@ def _cases(files, sizes, classes, scratch: Path, art) -> tuple[list[tuple[str | 
     return todo, notes
 
 
+@contextlib.contextmanager
+def _stopping(helper):
+    """Stop ``helper`` (the fit helper this run started, if any) at the end."""
+    try:
+        yield
+    finally:
+        if helper is not None:
+            fit_helper.stop()
+
+
 def run_bench(
     ctx,
     *,
@@ -266,7 +278,9 @@ def run_bench(
         raise ValueError(f"repeats must be ≥ 1 and warmup ≥ 0, got {repeats} and {warmup}")
     settings = settings or Settings()
     cases = []
-    with tempfile.TemporaryDirectory(prefix="clmatcap-bench-") as scratch:
+    # As ``convert --jobs 1`` over several files: the fit's helper process on the other core.
+    helper = None if fit_helper.current() else fit_helper.start()
+    with tempfile.TemporaryDirectory(prefix="clmatcap-bench-") as scratch, _stopping(helper):
         scratch = Path(scratch)
         todo, notes = _cases(files, sizes, classes, scratch, art)
         for label, path in todo:
