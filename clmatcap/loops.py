@@ -333,6 +333,106 @@ def _window_max(a, half, out, along_rows):
 
 
 @compiled
+def _doubling_max(a, k, along_rows):
+    """In place: a[i] becomes the maximum of a[i .. i + k - 1] along the axis, for the first
+    n - k + 1 positions.  Windows of 2, 4, 8... by doubling, each pass over whole rows (the
+    compiler vectorises them), then the largest power p ≤ k and a second one k - p further:
+    log₂ k + 1 comparisons a value.  Exact, as max is in any order."""
+    n = a.shape[1] if along_rows else a.shape[0]
+    p = 1
+    while 2 * p <= k:
+        if along_rows:
+            for y in range(a.shape[0]):
+                for x in range(n - p):
+                    t = a[y, x + p]
+                    a[y, x] = t if t > a[y, x] else a[y, x]
+        else:
+            for y in range(n - p):
+                for x in range(a.shape[1]):
+                    t = a[y + p, x]
+                    a[y, x] = t if t > a[y, x] else a[y, x]
+        p *= 2
+    q = k - p  # the window of k is the ones of p at i and at i + q
+    if q:
+        if along_rows:
+            for y in range(a.shape[0]):
+                for x in range(n - k + 1):
+                    t = a[y, x + q]
+                    a[y, x] = t if t > a[y, x] else a[y, x]
+        else:
+            for y in range(n - k + 1):
+                for x in range(a.shape[1]):
+                    t = a[y + q, x]
+                    a[y, x] = t if t > a[y, x] else a[y, x]
+
+
+@compiled
+def window_maximum(a, half, out):
+    """out = the maximum of each (2 half + 1)² window of a (H, W) cut at the image's edges: what
+    ``scipy.ndimage.maximum_filter(a, size=2 half + 1)`` gives in its mode (reflect: the values
+    it mirrors in lie in the cut window already), for values without NaN.  Rows, then
+    columns, over a copy padded with -inf (:func:`_doubling_max`)."""
+    h, w = a.shape
+    k = 2 * half + 1
+    pad = np.full((h + 2 * half, w + 2 * half), -np.inf, a.dtype)
+    for y in range(h):
+        for x in range(w):
+            pad[y + half, x + half] = a[y, x]
+    _doubling_max(pad, k, True)
+    _doubling_max(pad, k, False)
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = pad[y, x]
+
+
+@compiled
+def _reflected(i, n):
+    """The index that scipy.ndimage's ``reflect`` mode reads for i on a line of n (d c b a | a b c d,
+    repeated)."""
+    i = i % (2 * n)
+    return i if i < n else 2 * n - 1 - i
+
+
+@compiled
+def symmetric_blur(a, weights, out):
+    """scipy.ndimage.gaussian_filter's arithmetic for an image (H, W) and a symmetric kernel of
+    2r + 1 float64 ``weights`` (its ``_gaussian_kernel1d``), in ``reflect`` mode, bit for bit:
+    columns, then rows, each in float64 and stored in a's dtype (as ``out`` and the columns'
+    result are), each output the centre's product first and then, from the farthest pair in,
+    (left + right) times the pair's weight, as its symmetric correlation adds them
+    (ni_filters.c).  Whole rows at a time, so that the compiler vectorises them."""
+    h, w = a.shape
+    r = weights.size // 2
+    centre = weights[r]
+    acc = np.empty(w)
+    tmp = np.empty((h, w), a.dtype)
+    for y in range(h):
+        for x in range(w):
+            acc[x] = np.float64(a[y, x]) * centre
+        for d in range(r, 0, -1):
+            top, bottom, wd = _reflected(y - d, h), _reflected(y + d, h), weights[r - d]
+            for x in range(w):
+                acc[x] += (np.float64(a[top, x]) + np.float64(a[bottom, x])) * wd
+        for x in range(w):
+            tmp[y, x] = acc[x]
+    line = np.empty(w + 2 * r)
+    for y in range(h):
+        for x in range(w):
+            line[x + r] = tmp[y, x]
+        for x in range(r):  # the reflected ends
+            line[x] = tmp[y, _reflected(x - r, w)]
+            line[w + r + x] = tmp[y, _reflected(w + x, w)]
+        for x in range(w):
+            acc[x] = line[x + r] * centre
+        for d in range(r, 0, -1):
+            wd = weights[r - d]
+            for x in range(w):
+                acc[x] += (line[x + r - d] + line[x + r + d]) * wd
+        for x in range(w):
+            out[y, x] = acc[x]
+
+
+@compiled
 def speck_closing(v, inside, half, factor, specks):
     """One channel of :func:`clmatcap.decompose.trust.trusted_sources`, in place: each in-disk
     pixel darker than ``factor`` times the largest in-disk value of its (2 half + 1)² window,
@@ -518,4 +618,6 @@ __all__ = [
     "signature_picks",
     "signature_spans",
     "speck_closing",
+    "symmetric_blur",
+    "window_maximum",
 ]

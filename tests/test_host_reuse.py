@@ -516,3 +516,44 @@ def test_the_compiled_speck_closing_is_the_numpy_one(seed):
     expected, expected_count = _trusted_sources_numpy(rgb, disk, untrusted)
     assert count == expected_count and count > 0
     assert np.array_equal(got, expected)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_compiled_window_maximum_is_scipys_maximum_filter(dtype):
+    from clmatcap.loops import window_maximum
+
+    rng = np.random.default_rng(11)
+    cases = [(1, 1, 0), (1, 9, 3), (7, 1, 5), (5, 6, 20), (40, 33, 15), (64, 64, 2)]
+    cases += [(int(h), int(w), int(half)) for h, w, half in rng.integers(1, 50, (40, 3))]
+    for k, (h, w, half) in enumerate(cases):
+        a = rng.normal(size=(h, w))
+        if k % 3 == 0:
+            a[rng.random((h, w)) < 0.4] = -np.inf  # the peaks' smoothed image outside its support
+        if k % 4 == 0:
+            a = np.round(a)  # ties
+        a = a.astype(dtype)
+        out = np.empty_like(a)
+        window_maximum(a, half, out)
+        np.testing.assert_array_equal(
+            out, ndimage.maximum_filter(a, size=2 * half + 1), err_msg=str((h, w, half))
+        )
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_compiled_blur_is_scipys_gaussian_filter_bit_for_bit(dtype):
+    from clmatcap.loops import symmetric_blur
+
+    rng = np.random.default_rng(12)
+    shapes = [(1, 1), (1, 7), (6, 1), (3, 4), (9, 9), (57, 70)]
+    for k, (h, w) in enumerate(shapes + [tuple(int(v) for v in rng.integers(1, 60, 2)) for _ in range(20)]):
+        sigma = (1.0, 0.6, 2.5)[k % 3]
+        a = (rng.normal(size=(h, w)) * 10.0 ** rng.uniform(-4, 4)).astype(dtype)
+        out = np.empty_like(a)
+        symmetric_blur(a, lobes._peak_kernel(sigma), out)
+        reference = ndimage.gaussian_filter(a, sigma)
+        assert out.dtype == reference.dtype
+        np.testing.assert_array_equal(out, reference, err_msg=str((h, w, sigma)))
+    mask = disk_mask(Disk.inscribed(50, 50))
+    np.testing.assert_array_equal(
+        lobes._smoothed(mask.astype(np.float64)), ndimage.gaussian_filter(mask.astype(np.float64), 1.0)
+    )

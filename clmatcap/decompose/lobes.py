@@ -83,7 +83,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy import ndimage, optimize
+from scipy import optimize
 
 from clmatcap.conventions import Disk, disk_mask, disk_uv, mu_of_nu, pixel_uv
 from clmatcap.decompose import fit_helper
@@ -94,7 +94,7 @@ from clmatcap.decompose.lobe_loops import (
     lobe_exponents,
     lobe_slopes,
 )
-from clmatcap.loops import local_mean_residuals, outlier_pixels
+from clmatcap.loops import local_mean_residuals, outlier_pixels, symmetric_blur, window_maximum
 
 log = logging.getLogger(__name__)
 
@@ -242,8 +242,27 @@ class _PeakSupport(NamedTuple):
     valid: np.ndarray  # trusted pixels whose neighbourhood is more than half trusted
 
 
+def _peak_kernel(sigma: float, truncate: float = 4.0) -> np.ndarray:
+    """``scipy.ndimage.gaussian_filter``'s weights for ``sigma`` (its ``_gaussian_kernel1d``, the
+    same expressions)."""
+    x = np.arange(-int(truncate * sigma + 0.5), int(truncate * sigma + 0.5) + 1)
+    phi_x = np.exp(-0.5 / (sigma * sigma) * x**2)
+    return phi_x / phi_x.sum()
+
+
+_PEAK_KERNEL = _peak_kernel(1.0)
+
+
+def _smoothed(image: np.ndarray) -> np.ndarray:
+    """``ndimage.gaussian_filter(image, 1.0)`` bit for bit, in half of its time
+    (:func:`clmatcap.loops.symmetric_blur`)."""
+    out = np.empty(image.shape, image.dtype)
+    symmetric_blur(np.ascontiguousarray(image), _PEAK_KERNEL, out)
+    return out
+
+
 def _peak_support(trusted: np.ndarray) -> _PeakSupport:
-    weight = ndimage.gaussian_filter(trusted.astype(np.float64), 1.0)
+    weight = _smoothed(trusted.astype(np.float64))
     return _PeakSupport(trusted, np.maximum(weight, 1e-9), trusted & (weight > 0.5))
 
 
@@ -253,7 +272,7 @@ def _peaks(image: np.ndarray, disk: Disk, support: _PeakSupport, count: int) -> 
     The image is smoothed over its trusted pixels (normalised by the smoothed mask) and read
     where ``support.valid``.
     """
-    sm = ndimage.gaussian_filter(np.where(support.trusted, image, 0.0), 1.0)
+    sm = _smoothed(np.where(support.trusted, image, 0.0))
     sm = np.divide(sm, support.weight, out=np.full(sm.shape, -np.inf), where=support.valid)
     top = float(np.max(sm))
     if not top > 0.0:  # nothing valid (-inf), or nothing bright
@@ -274,7 +293,9 @@ def _peaks(image: np.ndarray, disk: Disk, support: _PeakSupport, count: int) -> 
     r0, c0 = max(int(ys[0]) - half, 0), max(int(xs[0]) - half, 0)
     box = (slice(r0, int(ys[-1]) + half + 1), slice(c0, int(xs[-1]) + half + 1))
     crop = sm[box]
-    rows, cols = np.nonzero((crop == ndimage.maximum_filter(crop, size=size)) & bright[box])
+    grown = np.empty(crop.shape)
+    window_maximum(np.ascontiguousarray(crop), size // 2, grown)  # ndimage.maximum_filter(crop, size)
+    rows, cols = np.nonzero((crop == grown) & bright[box])
     rows, cols = rows + r0, cols + c0
     order = np.argsort(-sm[rows, cols])
     picked: list[tuple[int, int]] = []
