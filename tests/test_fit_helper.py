@@ -142,6 +142,15 @@ def test_a_busy_helper_takes_nothing_more_and_its_answer_is_exact(helper):
     assert costs.result() == [model.cost(z0), model.cost(z0 + 0.1)]
 
 
+def test_ctrl_c_is_left_to_the_caller(helper):
+    model, z0 = _small_model()
+    os.kill(helper._process.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends the whole group
+    pending = helper.try_refine(model, z0, None, lobes.SEARCH_TOL)
+    assert pending is not None
+    assert _same_refined(pending.result(), lobes._least_squares(model, z0, tol=lobes.SEARCH_TOL))
+    assert helper.alive and helper._process.poll() is None
+
+
 def test_the_environment_turns_the_helper_off(monkeypatch):
     monkeypatch.setattr(fit_helper, "_helper", None)
     monkeypatch.setenv("CLMATCAP_FIT_HELPER", "0")

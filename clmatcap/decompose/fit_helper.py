@@ -39,6 +39,7 @@ import atexit
 import collections
 import logging
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -55,6 +56,9 @@ READY = "ready"
 
 def _serve(conn) -> None:
     """The helper process: refinements on request until the pipe closes."""
+    # Ctrl-C reaches the whole process group: the caller decides what stops (a batch finishes
+    # the files in flight), and this process ends when its pipe closes.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(10)  # its start-up must not slow the caller's device work
     except OSError:
