@@ -195,15 +195,18 @@ def _disk_peak(image: np.ndarray, disk: Disk) -> np.ndarray:
     return np.array(peaks, dtype=image.dtype)
 
 
-def _fill_dark_channels(estimate: ComponentEstimate, image: np.ndarray, disk: Disk) -> ComponentEstimate:
+def _fill_dark_channels(
+    estimate: ComponentEstimate, image: np.ndarray, disk: Disk, peak: np.ndarray | None = None
+) -> ComponentEstimate:
     """A channel that is 0 at the brightest pixel but not elsewhere takes its own maximum as α0.
 
     §3.2 reads α0 at the pixel of maximum luminance; when that pixel has, say,
     no blue while other parts of the component do (iridescent highlights),
-    dividing by it would lose the blue entirely.
+    dividing by it would lose the blue entirely.  ``peak`` is ``_disk_peak(image, disk)``
+    when the caller has it.
     """
     alpha0 = np.asarray(estimate.base_color, dtype=np.float64)
-    peak = _disk_peak(image, disk)
+    peak = _disk_peak(image, disk) if peak is None else peak
     dark = (alpha0 <= 1e-6 * max(float(peak.max()), 1e-30)) & (peak > 0)
     if not dark.any():
         return estimate
@@ -405,6 +408,7 @@ def estimate_filters(
     fits = None
     fitted: dict[str, LobeFit] = {}
     start = None
+    later: dict = {}  # what a side thread computes beside the fit
 
     def automatic_signatures() -> ComponentEstimate:
         """The paper's signatures on the high component in automatic boxes, computed once when needed:
@@ -447,6 +451,9 @@ def estimate_filters(
                         if opening
                         else lambda: None
                     )
+                    if side is not None:  # and what the verdicts read, while the fit runs
+                        later = {n: _beside(side, _disk_peak, images[n], disk) for n in ("low", "high")}
+                        later["statistics"] = _beside(side, _trusted_statistics, lum, trust)
                     start_est = automatic_signatures()
                     nu_high_start = (
                         NU_HIGH_START_UNMEASURED
@@ -487,14 +494,15 @@ def estimate_filters(
                 ["zero_component"],
             )
         est = replace(est, base_color=color) if color != (0.0, 0.0, 0.0) else est
-        estimates[name] = _fill_dark_channels(est, image, disk)
-    _judge_components(estimates, verdicts, lum, trust, origin)
+        estimates[name] = _fill_dark_channels(est, image, disk, later[name]() if name in later else None)
+    statistics = later["statistics"]() if "statistics" in later else _trusted_statistics(lum, trust)
+    _judge_components(estimates, verdicts, statistics, trust, origin)
     return estimates, verdicts, fitted
 
 
-def _judge_components(estimates, verdicts, lum: np.ndarray, trust: Trust, origin: str) -> None:
-    """Verdicts on what the components hold (module :mod:`clmatcap.decompose.quality`), from the
-    input's luminance ``lum``."""
+def _trusted_statistics(lum: np.ndarray, trust: Trust) -> tuple[float, float, float]:
+    """The input luminance's peak, the fraction of it that is black, and its median, over the
+    trusted pixels: what :func:`_judge_components` reads."""
     values = lum[trust.trusted]  # taken out once for the four statistics
     peak = float(values.max()) if values.size else 0.0
     bright = float(np.percentile(values, 99.0)) if values.size else 0.0
@@ -502,6 +510,13 @@ def _judge_components(estimates, verdicts, lum: np.ndarray, trust: Trust, origin
     # "Nearly empty" is judged against the input's typical level, not its
     # peak: an HDR sun would make any diffuse layer look empty.
     typical = float(np.median(values)) if values.size else 0.0
+    return peak, black, typical
+
+
+def _judge_components(estimates, verdicts, statistics, trust: Trust, origin: str) -> None:
+    """Verdicts on what the components hold (module :mod:`clmatcap.decompose.quality`), from the
+    input luminance's :func:`_trusted_statistics`."""
+    peak, black, typical = statistics
     low_peak = luminance(np.asarray(estimates["low"].base_color))
     if peak <= 0.0:
         for v in verdicts.values():
