@@ -16,6 +16,24 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 
+def median(a: np.ndarray):
+    """``np.median`` of a 1-D array, the same value from one partition: numpy's partitions for
+    both middle positions and the last (for NaN), four to five times this one's cost on a disk's
+    pixels.  The middle order statistic, or numpy's mean of the two middle ones (in the array's
+    dtype); numpy's own median where the array is empty or holds NaN.  Only a zero may come out
+    with the other sign, where -0 and +0 tie in the middle: no caller's values have both (they
+    are absolute values, or only differences are taken from them)."""
+    a = np.asarray(a)
+    n = a.size
+    if a.ndim != 1 or n == 0 or np.isnan(a).any():
+        return np.median(a)
+    half = n // 2
+    part = np.partition(a, half)
+    if n % 2:
+        return part[half]
+    return np.mean(np.array([part[:half].max(), part[half]], dtype=a.dtype))
+
+
 def compiled(fn):
     """``numba.njit`` as clmatcap's loops use it: no GIL, numpy's division by zero (an infinity,
     not an exception), and the machine code cached beside the source (or in ``$NUMBA_CACHE_DIR``)
@@ -611,6 +629,7 @@ __all__ = [
     "compiled",
     "fill_clipped",
     "local_mean_residuals",
+    "median",
     "outlier_pixels",
     "ransac_scores",
     "ray_taps",

@@ -557,3 +557,22 @@ def test_the_compiled_blur_is_scipys_gaussian_filter_bit_for_bit(dtype):
     np.testing.assert_array_equal(
         lobes._smoothed(mask.astype(np.float64)), ndimage.gaussian_filter(mask.astype(np.float64), 1.0)
     )
+
+
+def test_the_one_partition_median_is_numpys():
+    from clmatcap.loops import median
+
+    rng = np.random.default_rng(13)
+    arrays = [np.array([1.0]), np.array([2.0, 1.0]), np.array([3.0, np.nan, 1.0]), np.full(6, 0.25)]
+    for k in range(400):
+        n = int(rng.integers(1, 400)) if k % 10 else int(rng.integers(1000, 20000))
+        x = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6)
+        if k % 3 == 0:
+            x = np.abs(np.round(x * 3))  # ties, and no negative zero (the one difference allowed)
+        arrays.append(x.astype(np.float32) if k % 2 else x)
+    for x in arrays:
+        ours, theirs = median(x), np.median(x)
+        assert type(ours) is type(theirs)
+        assert np.asarray(ours).tobytes() == np.asarray(theirs).tobytes(), (x.size, x.dtype)
+    with pytest.warns(RuntimeWarning):  # numpy's own answer for an empty array
+        assert np.isnan(median(np.zeros(0)))

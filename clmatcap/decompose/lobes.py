@@ -94,7 +94,7 @@ from clmatcap.decompose.lobe_loops import (
     lobe_exponents,
     lobe_slopes,
 )
-from clmatcap.loops import local_mean_residuals, outlier_pixels, symmetric_blur, window_maximum
+from clmatcap.loops import local_mean_residuals, median, outlier_pixels, symmetric_blur, window_maximum
 
 log = logging.getLogger(__name__)
 
@@ -196,7 +196,7 @@ def noise_sigma(lum: np.ndarray, mask: np.ndarray) -> float:
     res = res[: local_mean_residuals(lum, np.ascontiguousarray(mask, dtype=bool), res)]
     if res.size < 16:
         return 0.0
-    return float(1.4826 * np.median(np.abs(res - np.median(res))))
+    return float(1.4826 * median(np.abs(res - median(res))))
 
 
 def trusted_samples(lum: np.ndarray, disk: Disk, trusted: np.ndarray, *, stride: int) -> tuple:

@@ -85,6 +85,8 @@ def saturation_mask(image: np.ndarray, disk: Disk) -> np.ndarray:
 
 def noise_level(lum: np.ndarray, disk: Disk) -> float:
     """Robust noise std of the luminance: MAD of pixel minus its 4-neighbour mean."""
+    from clmatcap.loops import median  # numba's module: imported where first needed
+
     mask = disk_mask(disk)
     inner = mask[1:-1, 1:-1] & mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
     if not inner.any():
@@ -92,7 +94,7 @@ def noise_level(lum: np.ndarray, disk: Disk) -> float:
     resid = lum[1:-1, 1:-1] - 0.25 * (lum[:-2, 1:-1] + lum[2:, 1:-1] + lum[1:-1, :-2] + lum[1:-1, 2:])
     r = resid[inner]
     # the residual of white noise has std sqrt(1 + 1/4) times the noise
-    return float(1.4826 * np.median(np.abs(r - np.median(r))) / math.sqrt(1.25))
+    return float(1.4826 * median(np.abs(r - median(r))) / math.sqrt(1.25))
 
 
 @dataclass(frozen=True)
