@@ -60,15 +60,18 @@ def test_white_balance_zeroes_channels_without_base_colour():
     assert out.dtype == np.float32 and not np.shares_memory(out, image)
 
 
-def test_finite_peak_reads_every_band():
+def test_finite_peak_is_the_largest_magnitude_of_finite_values():
     a = np.zeros((37, 5, 3), np.float32)
     a[36, 4, 2] = -7.5
     a[20, 0, 1] = 3.0
-    assert _finite_peak(a, rows_bytes=64) == (True, 7.5)
-    a[35, 1, 0] = np.nan
-    assert _finite_peak(a, rows_bytes=64)[0] is False
-    a[35, 1, 0] = np.inf
-    assert _finite_peak(a, rows_bytes=1)[0] is False
+    assert _finite_peak(a) == (True, 7.5)
+    a[36, 4, 2] = 2.0
+    assert _finite_peak(a) == (True, 3.0)
+    assert _finite_peak(np.full((2, 2, 3), -0.0, np.float32)) == (True, 0.0)
+    assert _finite_peak(np.zeros((0, 4, 3), np.float32)) == (True, 0.0)
+    for bad in (np.nan, np.inf, -np.inf):
+        a[35, 1, 0] = bad
+        assert _finite_peak(a)[0] is False
 
 
 def test_write_exr_still_refuses_non_finite_and_clips_half(tmp_path):
@@ -81,12 +84,9 @@ def test_write_exr_still_refuses_non_finite_and_clips_half(tmp_path):
     assert float(read_exr(tmp_path / "big.exr")[0].max()) == 65504.0
 
 
-def test_write_exr_makes_no_full_size_copy_of_the_image(tmp_path, monkeypatch):
+def test_write_exr_makes_no_full_size_copy_of_the_image(tmp_path):
     import tracemalloc
 
-    import clmatcap.io.images as images
-
-    monkeypatch.setattr(images, "CHECK_BAND_BYTES", 64 << 10)  # the map is 96 bands of it
     a = np.random.default_rng(1).random((512, 1024, 3), dtype=np.float32)  # 6 MB
     tracemalloc.start()
     try:
@@ -94,7 +94,7 @@ def test_write_exr_makes_no_full_size_copy_of_the_image(tmp_path, monkeypatch):
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    # The finite and half-range checks read it in bands: a full-size |a| or isfinite(a) would be 6 / 1.5 MB.
+    # The finite and half-range checks are reductions: a full-size |a| or isfinite(a) would be 6 / 1.5 MB.
     assert peak < a.nbytes // 4
     np.testing.assert_array_equal(read_exr(tmp_path / "map.exr")[0], a.astype(np.float16).astype(np.float32))
 
