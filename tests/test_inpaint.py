@@ -234,6 +234,22 @@ def test_back_half_without_known_texels_is_reached_from_the_front():
         inpaint_blind_spot(np.zeros((size, size, 3), np.float32), np.ones((size, size), bool), size=size)
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_values_are_refused_on_known_texels_only(bad):
+    size = 32
+    omega = paraboloid_directions(size)
+    known = omega[..., 2] > -0.5
+    pmap = np.zeros((size, 2 * size, 3), np.float32)
+    pmap[known] = (0.5 + 0.4 * omega[known][:, :1]) * np.array([1.0, 0.5, 0.25], np.float32)
+    clean = inpaint_blind_spot(pmap, known, size=size)
+    unknown_at = tuple(np.argwhere(~known)[0])
+    pmap[unknown_at + (1,)] = bad  # an unknown texel's value is never read
+    np.testing.assert_array_equal(inpaint_blind_spot(pmap, known, size=size), clean)
+    pmap[tuple(np.argwhere(known)[0]) + (2,)] = bad
+    with pytest.raises(ValueError, match="non-finite values on known texels"):
+        inpaint_blind_spot(pmap, known, size=size)
+
+
 def test_convergence_on_a_512_map(ctx, record_property):
     """µ = 0 (the whole back disc unknown, 206k texels): the solve's residual is small."""
     size = 512

@@ -719,10 +719,14 @@ def inpaint_blind_spot(
             f"inpaint_blind_spot: want a ({size}, {2 * size}, 3) map and a "
             f"({size}, {2 * size}) mask, got {pmap.shape} and {known.shape}"
         )
-    # per channel: a reduction over the last axis of 3 is ten times slower
-    finite = np.isfinite(pmap[..., 0]) & np.isfinite(pmap[..., 1]) & np.isfinite(pmap[..., 2])
-    if (known & ~finite).any():
-        raise ValueError("inpaint_blind_spot: non-finite values on known texels")
+    # A map whose largest and smallest values are finite is finite everywhere (two reductions,
+    # no temporaries: a fifth of the per-texel test, which only maps with a NaN or an
+    # infinity somewhere need).
+    if pmap.size and not (np.isfinite(pmap.max()) and np.isfinite(pmap.min())):
+        # per channel: a reduction over the last axis of 3 is ten times slower
+        finite = np.isfinite(pmap[..., 0]) & np.isfinite(pmap[..., 1]) & np.isfinite(pmap[..., 2])
+        if (known & ~finite).any():
+            raise ValueError("inpaint_blind_spot: non-finite values on known texels")
     back_unknown = ~known[:, size:]
     if back_unknown.all():
         pmap, known = _reach_the_back(pmap, known, size, overwrite=overwrite)
