@@ -175,6 +175,14 @@ def direction_to_paraboloid(omega: np.ndarray, size: int) -> tuple[np.ndarray, n
     return px, py
 
 
+def all_finite(a: np.ndarray) -> bool:
+    """Whether every value of ``a`` is finite, from its largest and smallest (a NaN or an
+    infinity reaches them): two reductions and no temporary, where ``np.isfinite(a).all()``
+    makes a full-size mask first."""
+    a = np.asarray(a)
+    return a.size == 0 or bool(np.isfinite(a.max()) and np.isfinite(a.min()))
+
+
 def luminance(rgb: np.ndarray) -> np.ndarray:
     """Rec. 709 luminance of linear RGB (last axis)."""
     return rgb[..., 0] * 0.2126 + rgb[..., 1] * 0.7152 + rgb[..., 2] * 0.0722

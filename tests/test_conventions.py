@@ -397,3 +397,15 @@ def test_image_of_disk_is_checked_by_shape_and_frame():
         conventions.check_image_of_disk(np.zeros((12, 16)), disk)
     with pytest.raises(ValueError, match="map of 12x16 px does not match the disk's 16x12 image"):
         conventions.check_image_of_disk(np.zeros((16, 12, 3)), disk, "map")
+
+
+def test_all_finite_sees_every_nan_and_infinity():
+    from clmatcap.conventions import all_finite
+
+    a = np.zeros((9, 7, 3), np.float32)
+    assert all_finite(a) and all_finite(np.zeros(0)) and all_finite(np.arange(5))
+    for bad in (np.nan, np.inf, -np.inf):
+        for at in ((0, 0, 0), (8, 6, 2), (4, 3, 1)):
+            b = a.copy()
+            b[at] = bad
+            assert not all_finite(b)

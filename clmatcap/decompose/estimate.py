@@ -91,7 +91,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyopencl as cl
 
-from clmatcap.conventions import Disk, check_image_of_disk, disk_mask, luminance, mu_of_nu, pixel_uv
+from clmatcap.conventions import (
+    Disk,
+    all_finite,
+    check_image_of_disk,
+    disk_mask,
+    luminance,
+    mu_of_nu,
+    pixel_uv,
+)
 from clmatcap.decompose.rois import (
     AUTO_ROI_HALF,
     RIM_RHO,
@@ -345,8 +353,8 @@ def _checked_component(image, disk: Disk, signal: str, saturated) -> np.ndarray:
         raise ValueError(f"unknown signal {signal!r}; expected auto, value or derivative")
     image = np.asarray(check_image_of_disk(image, disk), dtype=np.float32)
     mask = disk_mask(disk)
-    # channel by channel, without copying the disk's pixels out
-    if any((mask & ~np.isfinite(image[..., c])).any() for c in range(3)):
+    # channel by channel, without copying the disk's pixels out, where some value is not finite
+    if not all_finite(image) and any((mask & ~np.isfinite(image[..., c])).any() for c in range(3)):
         raise ValueError("component has non-finite values inside the disk")
     if saturated is not None and np.shape(saturated) != mask.shape:
         raise ValueError(f"saturated mask of shape {np.shape(saturated)} does not match {mask.shape}")

@@ -719,10 +719,8 @@ def inpaint_blind_spot(
             f"inpaint_blind_spot: want a ({size}, {2 * size}, 3) map and a "
             f"({size}, {2 * size}) mask, got {pmap.shape} and {known.shape}"
         )
-    # A map whose largest and smallest values are finite is finite everywhere (two reductions,
-    # no temporaries: a fifth of the per-texel test, which only maps with a NaN or an
-    # infinity somewhere need).
-    if pmap.size and not (np.isfinite(pmap.max()) and np.isfinite(pmap.min())):
+    # The per-texel test only for maps with a NaN or an infinity somewhere (a fifth of its cost).
+    if not conventions.all_finite(pmap):
         # per channel: a reduction over the last axis of 3 is ten times slower
         finite = np.isfinite(pmap[..., 0]) & np.isfinite(pmap[..., 1]) & np.isfinite(pmap[..., 2])
         if (known & ~finite).any():

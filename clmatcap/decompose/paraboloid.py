@@ -74,7 +74,7 @@ def _prepare(component: np.ndarray, disk: Disk, untrusted: np.ndarray | None, *,
     else:
         out = np.zeros((disk.height, disk.width, 3), np.float32)
         np.copyto(out, component, casting="unsafe", where=inside[..., None])
-    if not np.isfinite(out).all():
+    if not conventions.all_finite(out):
         raise ValueError("component has non-finite values inside the disk")
     if untrusted is not None:
         untrusted = np.asarray(untrusted, bool)

@@ -56,7 +56,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from clmatcap.conventions import Disk
+from clmatcap.conventions import Disk, all_finite
 from clmatcap.errors import BudgetError, InputError
 from clmatcap.format.files import hash_file, write_atomic
 from clmatcap.io.disk import DiskDetection, detect_disk
@@ -704,7 +704,7 @@ def read_matcap(
     rgb, layers, alpha, alpha_kind = _planes(pixels, chosen, enc, orientation, warnings)
     height, width = rgb.shape[:2]
     for name, arr in [("rgb", rgb)] + ([] if layers is None else [("low", layers[0]), ("high", layers[1])]):
-        if not np.all(np.isfinite(arr)):
+        if not all_finite(arr):
             raise InputError(f"{path}: {name} holds NaN or infinite values")
     found = _find_sphere(path, rgb, alpha, disk, enc, warnings)
 
