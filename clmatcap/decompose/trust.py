@@ -28,6 +28,7 @@ max ≤ 5 % of the peak).  ``sources="all"`` is the paper's literal opening.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import numpy as np
 
@@ -68,6 +69,37 @@ def rim_band_mask(disk: Disk, band_px: float = RIM_BAND_PX) -> np.ndarray:
     return (depth > 0.0) & (depth <= band_px)
 
 
+class _Ring(NamedTuple):
+    """What :func:`dark_ring_width` reads of a disk alone: its core (ρ < 0.8), and its 360 radii's
+    samples (pixel indices, whether each is in the disk, their depths and the deepest)."""
+
+    core: np.ndarray
+    xi: np.ndarray
+    yi: np.ndarray
+    inside: np.ndarray
+    depth: np.ndarray
+    limit: float
+
+
+@functools.lru_cache(maxsize=2)
+def _ring_geometry(disk: Disk) -> _Ring:
+    """:class:`_Ring` of a disk, cached (both rim tests of a file ask for it)."""
+    mask = disk_mask(disk)
+    u, v = disk_uv(disk)
+    core = mask & (u * u + v * v < 0.64)
+    limit = DARK_RIM_MAX * disk.r
+    depth = np.arange(0.5, max(limit, 1.0), 0.5)
+    angle = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
+    rad = disk.r - depth[None, :]
+    xi = np.clip(np.floor(disk.cx + rad * np.cos(angle)[:, None]).astype(np.int64), 0, disk.width - 1)
+    yi = np.clip(np.floor(disk.cy - rad * np.sin(angle)[:, None]).astype(np.int64), 0, disk.height - 1)
+    for a in (core, xi, yi, depth):
+        a.flags.writeable = False
+    inside = mask[yi, xi]
+    inside.flags.writeable = False
+    return _Ring(core, xi, yi, inside, depth, limit)
+
+
 def dark_ring_width(lum: np.ndarray, disk: Disk) -> float:
     """Width in pixels of a dark ring round the rim (an outline, or a margin the disk kept); 0 if none.
 
@@ -78,22 +110,17 @@ def dark_ring_width(lum: np.ndarray, disk: Disk) -> float:
     ``DARK_RIM_MAX`` of the radius.  A shadow that reaches the rim on one side
     is not a ring (its median depth is small) and is left alone.
     """
-    mask = disk_mask(disk)
-    u, v = disk_uv(disk)
-    core = mask & (u * u + v * v < 0.64)
-    if not core.any():
+    from clmatcap.loops import median  # numba's module: imported where first needed
+
+    ring = _ring_geometry(disk)
+    if not ring.core.any():
         return 0.0
-    typical = float(np.median(lum[core]))
+    typical = float(median(lum[ring.core]))
     if not typical > 0.0:
         return 0.0
-    limit = DARK_RIM_MAX * disk.r
-    depth = np.arange(0.5, max(limit, 1.0), 0.5)
-    angle = np.linspace(0.0, 2.0 * np.pi, 360, endpoint=False)
-    rad = disk.r - depth[None, :]
-    xi = np.clip(np.floor(disk.cx + rad * np.cos(angle)[:, None]).astype(np.int64), 0, disk.width - 1)
-    yi = np.clip(np.floor(disk.cy - rad * np.sin(angle)[:, None]).astype(np.int64), 0, disk.height - 1)
-    lit = (lum[yi, xi] > DARK_RIM_LEVEL * typical) & mask[yi, xi]
-    reach = np.where(lit.any(axis=1), depth[np.argmax(lit, axis=1)], limit)
+    lit = (lum[ring.yi, ring.xi] > DARK_RIM_LEVEL * typical) & ring.inside
+    limit = ring.limit
+    reach = np.where(lit.any(axis=1), ring.depth[np.argmax(lit, axis=1)], limit)
     if float(np.median(reach)) <= RIM_BAND_PX:
         return 0.0
     return float(min(limit, np.percentile(reach, 90.0) + 1.0))
@@ -141,6 +168,20 @@ def _blend_ratios(lum: np.ndarray, disk: Disk):
     A blend darkens the whole outer ring; smooth shading darkens it only where
     the light falls off toward the rim.
     """
+    jj, ii, xi, yi, depth, outer = _blend_geometry(disk)
+    inward = lum[yi, xi]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratios = np.where(inward > 0, lum[jj, ii] / inward, 1.0)
+    if not outer.any() or np.mean(ratios[outer] < AA_RATIO) < AA_RING_FRACTION:
+        return None
+    return jj, ii, depth, ratios
+
+
+@functools.lru_cache(maxsize=2)
+def _blend_geometry(disk: Disk) -> tuple[np.ndarray, ...]:
+    """The pixels within ``RIM_BAND_PX`` of the rim (rows, columns), the pixels ``AA_REACH_PX``
+    further in along their radii, their depths, and which are the outermost ring: cached
+    per disk, read-only."""
     depth = rim_depth(disk)
     near = (depth > 0.0) & (depth <= RIM_BAND_PX)
     jj, ii = np.nonzero(near)
@@ -149,13 +190,10 @@ def _blend_ratios(lum: np.ndarray, disk: Disk):
     scale = np.maximum(rad - AA_REACH_PX, 0.0) / np.maximum(rad, 1e-9)
     xi = np.clip(np.floor(disk.cx + x * scale).astype(np.int64), 0, disk.width - 1)
     yi = np.clip(np.floor(disk.cy + y * scale).astype(np.int64), 0, disk.height - 1)
-    inward = lum[yi, xi]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratios = np.where(inward > 0, lum[jj, ii] / inward, 1.0)
-    outer = depth[jj, ii] <= 1.5
-    if not outer.any() or np.mean(ratios[outer] < AA_RATIO) < AA_RING_FRACTION:
-        return None
-    return jj, ii, depth[jj, ii], ratios
+    out = (jj, ii, xi, yi, depth[jj, ii], depth[jj, ii] <= 1.5)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def trusted_sources(values: np.ndarray, disk: Disk, untrusted: np.ndarray) -> tuple[np.ndarray, int]:
