@@ -451,6 +451,25 @@ def symmetric_blur(a, weights, out):
 
 
 @compiled
+def gather_channels(pixels, at, slot, out):
+    """out[c, slot[i]] = pixels[at[i], c]: an (N, C) image's pixels into a (C, K) layout, one pass
+    for all channels (numpy's fancy indexing takes one per channel, and a third of the time)."""
+    for i in range(at.size):
+        p, q = at[i], slot[i]
+        for c in range(out.shape[0]):
+            out[c, q] = pixels[p, c]
+
+
+@compiled
+def scatter_channels(values, at, slot, out):
+    """out[at[i], c] = values[c, slot[i]]: :func:`gather_channels` the other way."""
+    for i in range(at.size):
+        p, q = at[i], slot[i]
+        for c in range(values.shape[0]):
+            out[p, c] = values[c, q]
+
+
+@compiled
 def speck_closing(v, inside, half, factor, specks):
     """One channel of :func:`clmatcap.decompose.trust.trusted_sources`, in place: each in-disk
     pixel darker than ``factor`` times the largest in-disk value of its (2 half + 1)² window,
@@ -628,12 +647,14 @@ __all__ = [
     "bilinear_taps",
     "compiled",
     "fill_clipped",
+    "gather_channels",
     "local_mean_residuals",
     "median",
     "outlier_pixels",
     "ransac_scores",
     "ray_taps",
     "roi_features",
+    "scatter_channels",
     "signature_picks",
     "signature_spans",
     "speck_closing",

@@ -443,3 +443,21 @@ def test_separation_without_the_erosion_image_gives_the_same_components(ctx):
     assert lean.eroded is None and full.eroded is not None
     np.testing.assert_array_equal(lean.low, full.low)
     np.testing.assert_array_equal(lean.high, full.high)
+
+
+@pytest.mark.parametrize("block", BLOCK_SIDES)
+def test_the_layouts_compiled_gather_and_scatter_are_numpys_indexing(block):
+    disk = Disk(cx=37.3, cy=35.8, r=30.6, width=75, height=72)
+    geo = disk_geometry(disk, block)
+    rng = np.random.default_rng(block)
+    image = rng.random((72, 75, 3), dtype=np.float32)
+    padded = geo.gather(image)
+    expected = np.zeros_like(padded)
+    flat = image.reshape(-1, 3)
+    at = geo.rows.astype(np.int64) * 75 + geo.cols
+    for c in range(3):
+        expected[c, geo.padded_index] = flat[at, c]
+    np.testing.assert_array_equal(padded, expected)
+    back = geo.scatter(padded)
+    np.testing.assert_array_equal(back, np.where(geo.mask[..., None], image, np.float32(0.0)))
+    assert back.dtype == np.float32

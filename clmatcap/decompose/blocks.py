@@ -109,18 +109,21 @@ class DiskGeometry:
 
     def gather(self, image: np.ndarray) -> np.ndarray:
         """(H, W, 3) image to its disk pixels in the padded layout (3, K·slots)."""
+        from clmatcap.loops import gather_channels  # numba: imported where first needed
+
         out = np.zeros((3, self.nblocks * self.slots), dtype=np.float32)
-        flat = image.reshape(-1, 3)
-        for c in range(3):
-            out[c, self.padded_index] = flat[self._flat, c]
+        flat = np.ascontiguousarray(image, dtype=np.float32).reshape(-1, 3)
+        gather_channels(flat, self._flat, self.padded_index, out)
         return out
 
     def scatter(self, padded: np.ndarray) -> np.ndarray:
         """(3, K·slots) padded values to an (H, W, 3) float32 image, zero off the disk."""
+        from clmatcap.loops import scatter_channels  # numba: imported where first needed
+
         out = np.zeros((*self.shape, 3), dtype=np.float32)
-        flat = out.reshape(-1, 3)
-        for c in range(3):
-            flat[self._flat, c] = padded[c, self.padded_index]
+        scatter_channels(
+            np.ascontiguousarray(padded, dtype=np.float32), self._flat, self.padded_index, out.reshape(-1, 3)
+        )
         return out
 
     @property
