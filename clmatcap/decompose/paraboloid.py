@@ -163,7 +163,8 @@ def unwarp_to_paraboloid(
     known = known.view(bool)
     if pmap.shape[1] != 2 * size:  # rows padded to a multiple of F8_LANES texels
         pmap, known = np.ascontiguousarray(pmap[:, : 2 * size]), np.ascontiguousarray(known[:, : 2 * size])
-    log.debug("unwarped S=%d mu=%.4f: %d of %d texels unknown", size, mu, int((~known).sum()), known.size)
+    if log.isEnabledFor(logging.DEBUG):  # the count is a pass over the map
+        log.debug("unwarped S=%d mu=%.4f: %d of %d texels unknown", size, mu, int((~known).sum()), known.size)
     return pmap, known
 
 
