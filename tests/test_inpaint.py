@@ -343,3 +343,16 @@ def test_the_compiled_clipped_fill_is_numpys():
         fill_clipped(got[:, w:], unknown, values, lo, hi)
         assert np.array_equal(got, expected, equal_nan=True)
         assert np.array_equal(np.signbit(got), np.signbit(expected))
+
+
+def test_the_four_neighbour_growth_is_scipys_binary_dilation():
+    from scipy import ndimage
+
+    from clmatcap.decompose.inpaint import _grown
+
+    rng = np.random.default_rng(21)
+    eye = np.eye(5, dtype=bool)
+    masks = [np.zeros((1, 1), bool), np.ones((1, 1), bool), eye[:1], eye[:, :1]]
+    masks += [rng.random(tuple(int(v) for v in rng.integers(1, 40, 2))) < rng.uniform() for _ in range(200)]
+    for m in masks:
+        np.testing.assert_array_equal(_grown(m), ndimage.binary_dilation(m), err_msg=str(m.shape))
