@@ -348,11 +348,13 @@ def test_the_compiled_clipped_fill_is_numpys():
 def test_the_four_neighbour_growth_is_scipys_binary_dilation():
     from scipy import ndimage
 
-    from clmatcap.decompose.inpaint import _grown
+    from clmatcap.conventions import grown
 
     rng = np.random.default_rng(21)
     eye = np.eye(5, dtype=bool)
     masks = [np.zeros((1, 1), bool), np.ones((1, 1), bool), eye[:1], eye[:, :1]]
     masks += [rng.random(tuple(int(v) for v in rng.integers(1, 40, 2))) < rng.uniform() for _ in range(200)]
-    for m in masks:
-        np.testing.assert_array_equal(_grown(m), ndimage.binary_dilation(m), err_msg=str(m.shape))
+    for k, m in enumerate(masks):
+        steps = 1 + k % 3
+        expected = ndimage.binary_dilation(m, iterations=steps)
+        np.testing.assert_array_equal(grown(m, steps), expected, err_msg=str((m.shape, steps)))

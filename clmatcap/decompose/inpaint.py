@@ -143,7 +143,7 @@ def _mask_key(mask: np.ndarray) -> tuple:
 def _build_system(unknown: np.ndarray) -> _System:
     h, w = unknown.shape
     labels, count = ndi.label(unknown)  # 4-connected parts of Ω
-    touching = np.unique(labels[_grown(~unknown) & unknown])
+    touching = np.unique(labels[conventions.grown(~unknown) & unknown])
     if count and touching.size < count:
         raise ValueError(
             "poisson_fill: a connected part of the unknown region touches no "
@@ -383,21 +383,10 @@ class _AngleTable:
         return self.table[k0] * (1.0 - frac) + self.table[(k0 + 1) % self.bins] * frac
 
 
-def _grown(mask: np.ndarray) -> np.ndarray:
-    """``scipy.ndimage.binary_dilation(mask)``: each texel or one of its 4 neighbours in the mask,
-    nothing beyond the edges, by four shifted ORs (a tenth of its time)."""
-    out = mask.copy()
-    out[1:] |= mask[:-1]
-    out[:-1] |= mask[1:]
-    out[:, 1:] |= mask[:, :-1]
-    out[:, :-1] |= mask[:, 1:]
-    return out
-
-
 def _boundary_table(image: np.ndarray, unknown: np.ndarray, centre: tuple[float, float] | None):
     """Known 4-neighbours of Ω, polar axes about the centre, and the angular table of their colours, radii."""
     h, w = unknown.shape
-    boundary = ~unknown & _grown(unknown)  # known 4-neighbours of Ω
+    boundary = ~unknown & conventions.grown(unknown)  # known 4-neighbours of Ω
     if not boundary.any():
         raise ValueError("radial_guidance: the unknown region has no known neighbour")
     # Polar coordinates about the centre, +x right, +y up (texel centres at +.5).
@@ -764,7 +753,7 @@ def inpaint_blind_spot(
             back = box.astype(np.float64)
             gx, gy, initial = radial_guidance(back, unknown, centre=centre)
             values = poisson_fill(back, unknown, gx, gy, initial=initial, tol=tol)[unknown]
-            ring_mask = ~unknown & _grown(unknown)
+            ring_mask = ~unknown & conventions.grown(unknown)
         else:
             raise ValueError(f"inpaint method must be auto, disc or poisson, got {method!r}")
         # The ring's values are float32 texels, so clipping in float32 clips exactly as in float64.

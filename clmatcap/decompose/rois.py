@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clmatcap.conventions import Disk, bilinear, disk_mask
+from clmatcap.conventions import Disk, bilinear, disk_mask, grown
 from clmatcap.decompose.signatures import check_luminance
 
 SATURATION_LEVEL = 0.977  # linear value of sRGB 0.99
@@ -172,8 +172,6 @@ def find_roi_candidates(
     list of RoiCandidate
         At most ``AUTO_ROI_MAX``, no two closer than max(5 px, 0.05 r).
     """
-    from scipy.ndimage import binary_dilation
-
     lum = np.asarray(check_luminance(lum, disk), dtype=np.float64)
     mask = disk_mask(disk)
     sat = np.zeros(mask.shape, bool) if saturated is None else np.asarray(saturated, bool) & mask
@@ -194,7 +192,7 @@ def find_roi_candidates(
     pix_theta = 1.0 / (disk.r * np.maximum(cos_t, 1e-6))  # θ extent of one pixel
     keep = np.isfinite(p) & (rho <= RIM_RHO) & (rho * disk.r <= disk.r - 3.0)
     if sat.any():
-        near_sat = binary_dilation(sat, iterations=3)
+        near_sat = grown(sat, 3)  # scipy's binary_dilation(sat, iterations=3)
         xi = np.clip(np.floor(x).astype(np.int64), 0, disk.width - 1)
         yi = np.clip(np.floor(y).astype(np.int64), 0, disk.height - 1)
         keep &= ~near_sat[yi, xi]
