@@ -358,3 +358,31 @@ def test_the_four_neighbour_growth_is_scipys_binary_dilation():
         steps = 1 + k % 3
         expected = ndimage.binary_dilation(m, iterations=steps)
         np.testing.assert_array_equal(grown(m, steps), expected, err_msg=str((m.shape, steps)))
+
+
+def test_the_disc_test_reads_each_rows_ends_from_the_mask():
+    from clmatcap.decompose import inpaint
+
+    def by_texels(uj, ui, centre):  # the texel-list form it replaced
+        ends = np.flatnonzero(np.diff(uj))
+        ends = np.concatenate([[0], ends, ends + 1, [uj.size - 1]])
+        reach = np.hypot(ui[ends] + 0.5 - centre[0], centre[1] - (uj[ends] + 0.5)).max()
+        return uj.size >= inpaint.DISC_MIN_FILL * np.pi * reach**2
+
+    rng = np.random.default_rng(22)
+    seen = set()
+    for k in range(60):
+        h, w = (int(v) for v in rng.integers(200, 340, 2))  # past DISC_MIN_TEXELS
+        yy, xx = np.mgrid[0:h, 0:w]
+        centre = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
+        r = rng.uniform(60, 200)
+        unknown = (xx + 0.5 - centre[0]) ** 2 + (yy + 0.5 - centre[1]) ** 2 < r * r
+        if k % 2:
+            unknown &= rng.random((h, w)) < rng.uniform(0.3, 1.0)  # ragged: some fail the test
+        uj, ui = np.nonzero(unknown)
+        if uj.size < inpaint.DISC_MIN_TEXELS:
+            continue
+        verdict = inpaint._is_large_disc(unknown, uj.size, centre)
+        assert verdict == by_texels(uj, ui, centre)
+        seen.add(verdict)
+    assert seen == {True, False}

@@ -609,16 +609,18 @@ def disc_fill(
     return sampler @ polar.reshape(-1, channels)
 
 
-def _is_large_disc(uj: np.ndarray, ui: np.ndarray, centre: tuple[float, float]) -> bool:
-    """A blind spot (its texels' rows ``uj`` and columns ``ui``) big enough to be worth the closed
-    form, and shaped like the disc it assumes."""
-    count = int(uj.size)
+def _is_large_disc(unknown: np.ndarray, count: int, centre: tuple[float, float]) -> bool:
+    """A blind spot (``unknown``, of ``count`` texels) big enough to be worth the closed form, and
+    shaped like the disc it assumes."""
     if count < DISC_MIN_TEXELS:
         return False
-    # The farthest texel of a row from the centre is its first or its last (texels come row by row).
-    ends = np.flatnonzero(np.diff(uj)) if count > 1 else np.zeros(0, np.intp)
-    ends = np.concatenate([[0], ends, ends + 1, [count - 1]])
-    reach = np.hypot(ui[ends] + 0.5 - centre[0], centre[1] - (uj[ends] + 0.5)).max()
+    # The farthest texel of a row from the centre is its first or its last.
+    rows = np.flatnonzero(unknown.any(axis=1))
+    held = unknown[rows]
+    first = np.argmax(held, axis=1)
+    last = unknown.shape[1] - 1 - np.argmax(held[:, ::-1], axis=1)
+    dy = centre[1] - (rows + 0.5)
+    reach = max(np.hypot(first + 0.5 - centre[0], dy).max(), np.hypot(last + 0.5 - centre[0], dy).max())
     return count >= DISC_MIN_FILL * np.pi * reach**2
 
 
@@ -740,7 +742,7 @@ def inpaint_blind_spot(
         centre = (size / 2.0 - xs.start, size / 2.0 - ys.start)
         uj, ui = np.nonzero(unknown)
         if method == "auto":
-            method = "disc" if _is_large_disc(uj, ui, centre) else "poisson"
+            method = "disc" if _is_large_disc(unknown, uj.size, centre) else "poisson"
         if method == "disc":
             # The closed form reads the boundary texels only: no float64 copy of the box.
             ring_mask, col, row, table = _boundary_table(box, unknown, centre)
