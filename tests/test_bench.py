@@ -65,6 +65,8 @@ def test_run_bench_medians_and_paper_ratios(ctx, monkeypatch):
     )  # pretend the paper timed 48 px, to check the ratio
     result = run_bench(ctx, sizes=[48, 40], classes=["smooth", "constant"], repeats=2, warmup=1)
     assert result["device"] and result["repeats"] == 2 and result["warmup"] == 1
+    assert result["fit_helper"] is False  # the suite turns it off (tests/conftest.py)
+    assert "without the fit's helper process" in bench_table(result)
     assert [(c["class"], c["width"]) for c in result["cases"]] == [
         ("smooth", 48),
         ("constant", 48),

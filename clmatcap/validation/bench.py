@@ -263,7 +263,8 @@ def run_bench(
     Returns
     -------
     dict
-        ``device``, ``repeats``, ``warmup``, ``paper`` (device and seconds by
+        ``device``, ``repeats``, ``warmup``, ``fit_helper`` (whether the fit's
+        helper process took part, to the end), ``paper`` (device and seconds by
         size), ``notes`` (classes left out, and why) and ``cases``: per
         MatCap its ``class`` (or None for a file), ``file``, ``width``,
         ``height``, ``median_s`` per stage, ``runs_s`` (every run's total),
@@ -280,6 +281,7 @@ def run_bench(
     cases = []
     # As ``convert --jobs 1`` over several files: the fit's helper process on the other core.
     helper = None if fit_helper.current() else fit_helper.start()
+    used = fit_helper.current()
     with tempfile.TemporaryDirectory(prefix="clmatcap-bench-") as scratch, _stopping(helper):
         scratch = Path(scratch)
         todo, notes = _cases(files, sizes, classes, scratch, art)
@@ -309,10 +311,12 @@ def run_bench(
                 }
             )
             log.info("%s %dx%d: median %.3f s", label or path.name, width, height, median["total"])
+        helped = used is not None and used.alive  # to the end: a helper that dies is dropped
     return {
         "device": device_name(ctx),
         "repeats": repeats,
         "warmup": warmup,
+        "fit_helper": helped,
         "settings": settings.as_dict(),
         "paper": {"device": PAPER_DEVICE, "seconds": {str(k): v for k, v in PAPER_SECONDS.items()}},
         "notes": notes,
@@ -339,7 +343,8 @@ def bench_table(result: dict) -> str:
     )
     lines = [
         f"clmatcap bench on {result['device']}: median of {result['repeats']} run(s) after "
-        f"{result['warmup']} warm-up, seconds; paper: {result['paper']['device']}",
+        f"{result['warmup']} warm-up, seconds; paper: {result['paper']['device']}"
+        + ("" if result.get("fit_helper", True) else "; without the fit's helper process"),
         head,
         "-" * len(head),
     ]
