@@ -386,3 +386,19 @@ def test_the_disc_test_reads_each_rows_ends_from_the_mask():
         assert verdict == by_texels(uj, ui, centre)
         seen.add(verdict)
     assert seen == {True, False}
+
+
+def test_the_cached_front_lookup_fills_as_the_computed_one(monkeypatch):
+    from clmatcap.decompose import inpaint
+
+    size = 48
+    omega = paraboloid_directions(size)
+    misses = np.random.default_rng(23).random(omega.shape[:2]) < 0.02  # rim misses too
+    known = (omega[..., 2] > -0.3) & ~misses
+    pmap = np.where(known[..., None], 0.5 + 0.3 * omega, 0.0).astype(np.float32)
+    cached = inpaint_blind_spot(pmap, known, size=size)
+    assert (~known[:, :size]).any()
+    monkeypatch.setattr(inpaint, "FRONT_LOOKUP_CACHED", 0)
+    np.testing.assert_array_equal(inpaint_blind_spot(pmap, known, size=size), cached)
+    x, y = inpaint._front_lookup(size)
+    assert not x.flags.writeable and x.shape == (size, size)

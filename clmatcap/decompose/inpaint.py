@@ -96,6 +96,8 @@ FLOAT32_TOL = 1e-5
 #: Blind spots with at least this many texels, filling at least DISC_MIN_FILL of
 #: the disc that holds them, are filled in closed form (a sparse solve of that
 #: size takes a second or more).
+#: Map sizes up to this keep :func:`_front_lookup` (16 MB at 1024); bigger ones compute theirs.
+FRONT_LOOKUP_CACHED = 1024
 DISC_MIN_TEXELS = 20000
 DISC_MIN_FILL = 0.85
 
@@ -766,13 +768,31 @@ def inpaint_blind_spot(
         fill_clipped(box, unknown, values, ring.min(axis=0), ring.max(axis=0))
     front_unknown = ~known[:, :size]
     if front_unknown.any():
-        # The texel's direction, projected onto the back paraboloid whatever its sign of z
-        # (in practice z < 0: guard-band corners in the blind spot, rim misses at its edge).
         j, i = np.nonzero(front_unknown)
-        omega = conventions.texel_directions(i, j, size)
-        denom = np.maximum(1.0 - omega[:, 2], 1e-12)
-        bs, bt = omega[:, 0] / denom, omega[:, 1] / denom
-        result[j, i] = conventions.bilinear(
-            result[:, size:], (bs + 1.0) * 0.5 * size, (1.0 - bt) * 0.5 * size
-        )
+        if size <= FRONT_LOOKUP_CACHED:
+            x, y = _front_lookup(size)
+            x, y = x[j, i], y[j, i]
+        else:
+            x, y = _front_lookup_at(i, j, size)
+        result[j, i] = conventions.bilinear(result[:, size:], x, y)
     return result
+
+
+def _front_lookup_at(i: np.ndarray, j: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where front texels (column i, row j) read the back half: the texel's direction, projected
+    onto the back paraboloid whatever its sign of z (in practice z < 0: guard-band corners in the
+    blind spot, rim misses at its edge), as the back half's continuous texel coordinates."""
+    omega = conventions.texel_directions(i, j, size)
+    denom = np.maximum(1.0 - omega[..., 2], 1e-12)
+    bs, bt = omega[..., 0] / denom, omega[..., 1] / denom
+    return (bs + 1.0) * 0.5 * size, (1.0 - bt) * 0.5 * size
+
+
+@functools.lru_cache(maxsize=2)
+def _front_lookup(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_front_lookup_at` of every front texel, (S, S) each, read-only: cached per map size
+    (each component's fill reads it; the same values texel by texel)."""
+    j, i = np.mgrid[0:size, 0:size]
+    x, y = _front_lookup_at(i, j, size)
+    x.flags.writeable = y.flags.writeable = False
+    return x, y
