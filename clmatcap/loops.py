@@ -389,7 +389,9 @@ def window_maximum(a, half, out):
     """out = the maximum of each (2 half + 1)² window of a (H, W) cut at the image's edges: what
     ``scipy.ndimage.maximum_filter(a, size=2 half + 1)`` gives in its mode (reflect: the values
     it mirrors in lie in the cut window already), for values without NaN.  Rows, then
-    columns, over a copy padded with -inf (:func:`_doubling_max`)."""
+    columns, over a copy padded with -inf (:func:`_doubling_max`).  For the speck closing's
+    5-pixel window :func:`_window_max`'s direct passes stay faster (11 against 16 ms at
+    800², measured): doubling pays from the peak search's 31 pixels."""
     h, w = a.shape
     k = 2 * half + 1
     pad = np.full((h + 2 * half, w + 2 * half), -np.inf, a.dtype)

@@ -7,7 +7,7 @@ it needs its ν.  Python threads do not help (two fits on two threads took
 independent branches: the two refinements of each ν_low scan, and the
 second held ν_low's placement of the lights, which does not depend on the
 first; and half of each scan's grid of costs.  A :class:`Helper` is one
-spawned process that takes such a piece while the caller does the other.
+child process that takes such a piece while the caller does the other.
 
 Exactness
     The helper builds its own :class:`~clmatcap.decompose.lobes._Model` from
@@ -85,9 +85,13 @@ def _serve(conn) -> None:
             model = lobes._Model(*samples)
         if kind == "refine":
             z0, free, tol = args
-            conn.send(lobes._least_squares(model, z0, free, tol=tol))
+            answer = lobes._least_squares(model, z0, free, tol=tol)
         else:
-            conn.send([model.cost(z) for z in args])
+            answer = [model.cost(z) for z in args]
+        try:
+            conn.send(answer)
+        except (BrokenPipeError, OSError):  # the caller has gone (it closed at exit mid-request)
+            return
 
 
 def _main(argv: list[str]) -> None:
@@ -117,7 +121,7 @@ class _Duplex:
 
 
 class Pending:
-    """A refinement the helper was given; :meth:`result` waits for it."""
+    """A request the helper was given (a refinement, or costs); :meth:`result` waits for it."""
 
     def __init__(self, helper: Helper):
         self._helper = helper
@@ -126,7 +130,8 @@ class Pending:
         self.failed = False
 
     def result(self):
-        """The helper's refinement (a ``_Refined`` or None); raises :class:`HelperLost` if it died."""
+        """The helper's answer (a ``_Refined`` or None, or the costs); raises :class:`HelperLost` if
+        it died."""
         self._helper._collect(self)
         if self.failed:
             raise HelperLost("the fit helper stopped answering")

@@ -96,10 +96,10 @@ FLOAT32_TOL = 1e-5
 #: Blind spots with at least this many texels, filling at least DISC_MIN_FILL of
 #: the disc that holds them, are filled in closed form (a sparse solve of that
 #: size takes a second or more).
-#: Map sizes up to this keep :func:`_front_lookup` (16 MB at 1024); bigger ones compute theirs.
-FRONT_LOOKUP_CACHED = 1024
 DISC_MIN_TEXELS = 20000
 DISC_MIN_FILL = 0.85
+#: Map sizes up to this keep :func:`_front_lookup` (16 MB at 1024); bigger ones compute theirs.
+FRONT_LOOKUP_CACHED = 1024
 
 
 @dataclass

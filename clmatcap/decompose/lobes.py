@@ -293,9 +293,9 @@ def _peaks(image: np.ndarray, disk: Disk, support: _PeakSupport, count: int) -> 
     r0, c0 = max(int(ys[0]) - half, 0), max(int(xs[0]) - half, 0)
     box = (slice(r0, int(ys[-1]) + half + 1), slice(c0, int(xs[-1]) + half + 1))
     crop = sm[box]
-    grown = np.empty(crop.shape)
-    window_maximum(np.ascontiguousarray(crop), size // 2, grown)  # ndimage.maximum_filter(crop, size)
-    rows, cols = np.nonzero((crop == grown) & bright[box])
+    local_max = np.empty(crop.shape)
+    window_maximum(np.ascontiguousarray(crop), size // 2, local_max)  # ndimage.maximum_filter(crop, size)
+    rows, cols = np.nonzero((crop == local_max) & bright[box])
     rows, cols = rows + r0, cols + c0
     order = np.argsort(-sm[rows, cols])
     picked: list[tuple[int, int]] = []

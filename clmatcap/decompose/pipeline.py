@@ -503,7 +503,7 @@ def estimate_filters(
 def _trusted_statistics(lum: np.ndarray, trust: Trust) -> tuple[float, float, float]:
     """The input luminance's peak, the fraction of it that is black, and its median, over the
     trusted pixels: what :func:`_judge_components` reads."""
-    values = lum[trust.trusted]  # taken out once for the four statistics
+    values = lum[trust.trusted]  # taken out once for the statistics
     peak = float(values.max()) if values.size else 0.0
     bright = float(np.percentile(values, 99.0)) if values.size else 0.0
     black = float(np.mean(values <= BLACK_LEVEL * bright)) if bright > 0 else 1.0
