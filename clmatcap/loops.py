@@ -333,6 +333,80 @@ def ray_taps(planes, fx, fy, out):
 
 
 @compiled
+def lookup_channels(codes, channels, table, out):
+    """``table[codes[:, :, channels]]`` into out (H, W, len(channels)): the decoding of a file's
+    integer codes, without numpy's gathered copy of the codes and its checked gather (a third of
+    their time).  Codes are unsigned integers below ``table.size``."""
+    h, w = out.shape[0], out.shape[1]
+    for y in range(h):
+        for x in range(w):
+            for c in range(channels.size):
+                out[y, x, c] = table[codes[y, x, channels[c]]]
+
+
+@compiled
+def near_colours(p0, p1, p2, colours, tolerances, out):
+    """Whether each pixel of three planes lies within a colour's tolerance, for any colour: the
+    largest channel difference |p - colour| against it, each colour in turn, as
+    :mod:`clmatcap.io.disk` compares them (in the planes' dtype, so the tolerances come in it).
+    A channel that is NaN is near no colour, as numpy's NaN maximum is not."""
+    h, w = out.shape
+    for y in range(h):
+        for x in range(w):
+            a, b, c = p0[y, x], p1[y, x], p2[y, x]
+            near = False
+            for k in range(colours.shape[0]):
+                t = tolerances[k]
+                near = abs(a - colours[k, 0]) <= t and abs(b - colours[k, 1]) <= t
+                near = near and abs(c - colours[k, 2]) <= t
+                if near:
+                    break
+            out[y, x] = near
+
+
+@compiled
+def frame_connected(near, out):
+    """The pixels of ``near`` joined to the frame through 4-neighbours in ``near``: the labels of
+    ``ndimage.label`` (its default cross) that touch the frame, found by one flood from it."""
+    h, w = near.shape
+    out[:] = False
+    stack = np.empty(h * w, np.int64)
+    top = 0
+    for y in range(h):
+        for x in range(w):
+            if (y == 0 or y == h - 1 or x == 0 or x == w - 1) and near[y, x] and not out[y, x]:
+                out[y, x] = True
+                stack[top] = y * w + x
+                top += 1
+    while top > 0:
+        top -= 1
+        y, x = divmod(stack[top], w)
+        for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            v, u = y + dy, x + dx
+            if 0 <= v < h and 0 <= u < w and near[v, u] and not out[v, u]:
+                out[v, u] = True
+                stack[top] = v * w + u
+                top += 1
+
+
+@compiled
+def count_beyond(mask, cx, cy, limit):
+    """How many pixels of ``mask`` have their centre's squared distance to (cx, cy) above
+    ``limit``: (x + 0.5 - cx)² + (y + 0.5 - cy)² in float64, as numpy adds them."""
+    h, w = mask.shape
+    count = 0
+    for y in range(h):
+        dy = y + 0.5 - cy
+        dy2 = dy * dy
+        for x in range(w):
+            if mask[y, x]:
+                dx = x + 0.5 - cx
+                if dx * dx + dy2 > limit:
+                    count += 1
+    return count
+
+
+@compiled
 def _window_max(a, half, out, along_rows):
     """out[y, x] = max of a[y, x .. x + 2 half] along rows (a padded by ``half`` columns each
     side), else of a[y .. y + 2 half, x] (a padded by ``half`` rows), in passes over whole
@@ -648,10 +722,14 @@ def fill_clipped(box, unknown, values, lo, hi):
 __all__ = [
     "bilinear_taps",
     "compiled",
+    "count_beyond",
     "fill_clipped",
+    "frame_connected",
     "gather_channels",
     "local_mean_residuals",
+    "lookup_channels",
     "median",
+    "near_colours",
     "outlier_pixels",
     "ransac_scores",
     "ray_taps",

@@ -298,3 +298,48 @@ def test_the_ray_samples_are_the_numpy_bilinear_taps(shape):
         assert len(got) == 3 and not in_frame.all() and in_frame.any()
         for a, b in zip(got, expected):
             assert a.dtype == np.float32 and a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_the_compiled_background_steps_are_the_numpy_ones():
+    """The corner-colour test, the flood from the frame, the spill count and the encoding give
+    what their numpy forms (ndimage.label for the flood) gave, to the bit, with ties at the
+    tolerances, NaN channels and islands of background inside the sphere."""
+    from scipy import ndimage
+
+    from clmatcap.io import disk as disk_module
+
+    rng = np.random.default_rng(21)
+    for k in range(12):
+        h, w = (int(v) for v in rng.integers(1, 60, 2))
+        planes = [(np.round(rng.uniform(0, 1, (h, w)) * 16) / 16).astype(np.float32) for _ in range(3)]
+        if k % 3 == 0:
+            planes[1][rng.random((h, w)) < 0.05] = np.nan
+        colours = [np.array(rng.choice(np.arange(17) / 16.0, 3), dtype=np.float32) for _ in range(1 + k % 4)]
+        taus = [float(t) for t in rng.choice([0.03, 1 / 16, 0.1, 0.2], len(colours))]  # 1/16: exact ties
+        expected = np.zeros((h, w), dtype=bool)
+        for med, tc in zip(colours, taus):
+            expected |= disk_module._chebyshev(planes, med) <= tc
+        near = disk_module._near_corners(planes, colours, taus)
+        assert np.array_equal(near, expected), k
+        labels, count = ndimage.label(near)
+        keep = np.zeros(count + 1, dtype=bool)
+        keep[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = True
+        keep[0] = False
+        assert np.array_equal(disk_module._border_connected(near), keep[labels]), k
+        fg = ~keep[labels]
+        cx, cy, r = w * rng.uniform(0.3, 0.7), h * rng.uniform(0.3, 0.7), max(h, w) * rng.uniform(0.1, 0.5)
+        ys, xs = np.nonzero(fg)
+        delta = max(2.0, 0.01 * r)
+        d2 = (xs + 0.5 - cx) ** 2 + (ys + 0.5 - cy) ** 2
+        assert disk_module._spill(fg, cx, cy, r) == float(np.count_nonzero(d2 > (r + 2 * delta) ** 2)) / (
+            np.pi * r * r
+        )
+    x = np.concatenate([rng.uniform(-0.5, 1.5, 5000), [0.0, 0.0031308, 1.0, np.nan]]).astype(np.float32)
+    x = np.clip(x, 0.0, 1.0)
+    expected = np.where(
+        x <= np.float32(0.0031308),
+        x * np.float32(12.92),
+        np.float32(1.055) * np.power(x, np.float32(1.0 / 2.4)) - np.float32(0.055),
+    ).astype(np.float32)
+    got = disk_module._encode(x)
+    assert got.dtype == np.float32 and np.array_equal(got, expected, equal_nan=True)

@@ -110,6 +110,22 @@ def test_8bit_png_is_decoded_from_srgb_exactly(tmp_path):
     json.dumps(src)  # JSON-able
 
 
+def test_the_compiled_decoding_is_the_tables_gather():
+    """loops.lookup_channels is numpy's table[codes[:, :, channels]], for 8- and 16-bit codes,
+    channels in any order or repeated, and codes that are a strided view."""
+    from clmatcap.loops import lookup_channels
+
+    rng = np.random.default_rng(5)
+    for dtype, top in ((np.uint8, 255), (np.uint16, 65535)):
+        table = rng.uniform(0, 1, top + 1).astype(np.float32)
+        codes = rng.integers(0, top + 1, (9, 13, 4)).astype(dtype)
+        for channels in ([0, 1, 2], [2, 1, 0], [3], [1, 1, 3]):
+            for view in (codes, codes[::-1, 1::2]):
+                out = np.empty((*view.shape[:2], len(channels)), np.float32)
+                lookup_channels(view, np.array(channels), table, out)
+                assert np.array_equal(out, table[view[:, :, channels]])
+
+
 def test_16bit_png_and_the_linear_override(tmp_path):
     codes = (ramp_rgb() * 65535).round().astype(np.uint16)
     p = write_oiio(tmp_path / "m16.png", codes, "uint16")

@@ -65,7 +65,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from clmatcap.conventions import Disk
 
@@ -219,13 +218,17 @@ def fit_circle(
 
 
 def _encode(x: np.ndarray) -> np.ndarray:
-    """sRGB encoding of values clipped to [0, 1], in float32 (a comparison space, not output)."""
+    """sRGB encoding of values clipped to [0, 1], in float32 (a comparison space, not output).
+
+    Each step in float32 as ``np.where(x <= 0.0031308, 12.92 x, 1.055 x^(1/2.4) - 0.055)`` takes
+    it, in one array: the power branch in place, then the linear one where it applies.
+    """
     x = np.clip(np.asarray(x, dtype=np.float32), 0.0, 1.0)
-    return np.where(
-        x <= np.float32(0.0031308),
-        x * np.float32(12.92),
-        np.float32(1.055) * np.power(x, np.float32(1.0 / 2.4)) - np.float32(0.055),
-    ).astype(np.float32)
+    out = np.power(x, np.float32(1.0 / 2.4))
+    out *= np.float32(1.055)
+    out -= np.float32(0.055)
+    np.multiply(x, np.float32(12.92), out=out, where=x <= np.float32(0.0031308))
+    return out
 
 
 def _downsample(a: np.ndarray, s: int) -> np.ndarray:
@@ -251,13 +254,25 @@ def _chebyshev(planes: list[np.ndarray], colour: np.ndarray) -> np.ndarray:
 
 def _border_connected(near: np.ndarray) -> np.ndarray:
     """The pixels of ``near`` that are connected (4-neighbours) to the frame."""
-    labels, count = ndimage.label(near)
-    if count == 0:
-        return np.zeros_like(near)
-    keep = np.zeros(count + 1, dtype=bool)
-    keep[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = True
-    keep[0] = False
-    return keep[labels]
+    from clmatcap.loops import frame_connected  # numba: imported where first needed
+
+    out = np.empty(near.shape, dtype=bool)
+    frame_connected(np.ascontiguousarray(near, dtype=bool), out)
+    return out
+
+
+def _near_corners(planes: list[np.ndarray], colours: list[np.ndarray], taus: list[float]) -> np.ndarray:
+    """The pixels within a corner colour's tolerance (largest channel difference), for any corner."""
+    from clmatcap.loops import near_colours  # numba: imported where first needed
+
+    near = np.empty(planes[0].shape, dtype=bool)
+    near_colours(
+        *(np.ascontiguousarray(p, dtype=np.float32) for p in planes),
+        np.array(colours, dtype=np.float32),
+        np.array(taus, dtype=np.float32),  # a float32 plane meets a Python float in float32
+        near,
+    )
+    return near
 
 
 def _boundary_points(fg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -346,10 +361,11 @@ def _support(fg: np.ndarray, cx: float, cy: float, r: float) -> float:
 
 def _spill(fg: np.ndarray, cx: float, cy: float, r: float) -> float:
     """Foreground area beyond a thin band outside the circle, relative to the circle's area."""
+    from clmatcap.loops import count_beyond  # numba: imported where first needed
+
     delta = max(2.0, 0.01 * r)
-    ys, xs = np.nonzero(fg)
-    d2 = (xs + 0.5 - cx) ** 2 + (ys + 0.5 - cy) ** 2
-    return float(np.count_nonzero(d2 > (r + 2 * delta) ** 2)) / (np.pi * r * r)
+    beyond = count_beyond(np.ascontiguousarray(fg, dtype=bool), float(cx), float(cy), (r + 2 * delta) ** 2)
+    return float(beyond) / (np.pi * r * r)
 
 
 def _crossings(prof: np.ndarray, in_frame: np.ndarray, off: np.ndarray, level: np.ndarray):
@@ -661,10 +677,7 @@ def detect_disk(  # noqa: C901
         reasons.append("no uniform background in the corners")
     else:
         tau = float(max(taus))
-        near = np.zeros(planes[0].shape, dtype=bool)
-        for med, tc in zip(colours, taus, strict=True):
-            near |= _chebyshev(planes, med) <= tc
-        fg = ~_border_connected(near)
+        fg = ~_border_connected(_near_corners(planes, colours, taus))
         if not fg.any() or fg.all():
             reasons.append("no foreground against the corner colour")
         else:

@@ -491,9 +491,13 @@ def _place_in_display_window(a: np.ndarray, spec: oiio.ImageSpec, warnings: list
     return out
 
 
-def _decode(values: np.ndarray, native: tuple | None, encoding: str, gamma: float | None) -> np.ndarray:
-    """Stored values (native integers or float) to linear float32."""
+def _decode(
+    pixels: np.ndarray, channels: Sequence[int], native: tuple | None, encoding: str, gamma: float | None
+) -> np.ndarray:
+    """Stored values (native integers or float) of some channels of (H, W, C) pixels to linear float32."""
     if native is not None:
+        from clmatcap.loops import lookup_channels  # numba: imported where first needed
+
         maxval = native[1]
         codes = np.arange(int(maxval) + 1, dtype=np.float64) / maxval
         if encoding == "srgb":
@@ -502,7 +506,10 @@ def _decode(values: np.ndarray, native: tuple | None, encoding: str, gamma: floa
             lut = _gamma_decode(codes, gamma)
         else:
             lut = codes
-        return lut.astype(np.float32)[values]
+        out = np.empty((*pixels.shape[:2], len(channels)), dtype=np.float32)
+        lookup_channels(pixels, np.asarray(channels, dtype=np.int64), lut.astype(np.float32), out)
+        return out
+    values = pixels[:, :, list(channels)]
     v = values.astype(np.float64) if encoding != "linear" else values
     if encoding == "srgb":
         v = srgb_decode(v)
@@ -596,8 +603,7 @@ def _planes(pixels: np.ndarray, chosen: dict, enc: _Encoding, orientation: int, 
     native = _INT_TYPES.get(str(pixels.dtype))  # None: read as float
 
     def plane(indices: Sequence[int], *, colour: bool) -> np.ndarray:
-        sub = pixels[:, :, list(indices)]
-        out = _decode(sub, native, enc.encoding if colour else "linear", enc.gamma)
+        out = _decode(pixels, indices, native, enc.encoding if colour else "linear", enc.gamma)
         return np.ascontiguousarray(_reorient(out, orientation))
 
     layers: tuple[np.ndarray, np.ndarray] | None = None
