@@ -90,6 +90,33 @@ def test_each_piece_handed_over_is_the_same_as_made_here(helper):
     assert helper.handed["costs"] == 1
 
 
+class _BusyAtFirst:
+    """A helper that refuses the first ``busy`` requests, then computes the costs it is given
+    (here, at once) and records which z's it took."""
+
+    def __init__(self, busy: int):
+        self.busy, self.taken = busy, []
+
+    def try_costs(self, model, zs):
+        if self.busy:
+            self.busy -= 1
+            return None
+        self.taken.append(len(zs))
+        answer = [model.cost(z) for z in zs]
+        return type("Done", (), {"result": lambda self: answer})()
+
+
+@pytest.mark.parametrize("busy", [0, 1, 3, 7, 20])
+def test_a_helper_free_midway_takes_the_back_half_of_the_costs_left(monkeypatch, busy):
+    model, z0 = _small_model()
+    grid = [z0 + 0.05 * k for k in range(16)]
+    fake = _BusyAtFirst(busy)
+    monkeypatch.setattr(fit_helper, "_helper", fake)
+    assert lobes._costs(model, grid) == [model.cost(z) for z in grid]
+    # refused before each of this process's first costs, it takes half of what is left then
+    assert fake.taken == ([(16 - busy) // 2] if busy < 15 else [])
+
+
 def test_a_dead_helper_leaves_the_fit_to_this_process(helper, monkeypatch, caplog):
     args, kwargs = _scene_fit_args()
     helper._process.kill()

@@ -639,18 +639,25 @@ def _answer(pending: fit_helper.Pending | None, model: _Model, z0: np.ndarray, f
 
 
 def _costs(model: _Model, zs: list[np.ndarray]) -> list[float]:
-    """``model.cost`` at each z: the second half handed to the fit helper, when it can take it,
-    while this process does the first."""
+    """``model.cost`` at each z, in order: the back half of what is left handed to the fit helper
+    as soon as it can take it (at the start, or between two of this process's costs, when it
+    has finished the second hold's placement), while this process works through the front."""
     helper = fit_helper.current()
-    half = len(zs) // 2
-    pending = helper.try_costs(model, zs[half:]) if helper is not None and half else None
-    mine = [model.cost(z) for z in (zs[:half] if pending is not None else zs)]
+    pending, end = None, len(zs)
+    mine: list[float] = []
+    while len(mine) < end:
+        left = end - len(mine)
+        if pending is None and helper is not None and left >= 2:
+            split = end - left // 2
+            pending = helper.try_costs(model, zs[split:end])
+            end = split if pending is not None else end
+        mine.append(model.cost(zs[len(mine)]))
     if pending is None:
         return mine
     try:
         return mine + pending.result()
     except fit_helper.HelperLost:
-        return mine + [model.cost(z) for z in zs[half:]]
+        return mine + [model.cost(z) for z in zs[end:]]
 
 
 def _refine_each(model: _Model, starts: list[np.ndarray], tol: float = SEARCH_TOL) -> list:
