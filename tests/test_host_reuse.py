@@ -262,7 +262,7 @@ def test_disc_fill_sparse_gather_is_the_four_tap_sum():
     table = inpaint._AngleTable(phi, values, bins)
     x, y = rng.uniform(-30, 30, 2000), rng.uniform(-30, 30, 2000)
     got = inpaint.disc_fill(table, 30.0, x, y, 3, key=("test-disc-fill", 7))
-    angles, n_r, sampler = inpaint._disc_sampler((("test-disc-fill", 7), x.size), x, y, bins, 30.0)
+    angles, n_r, sampler = inpaint._disc_sampler((("test-disc-fill", 7), x.size), lambda: (x, y), bins, 30.0)
     assert np.array_equal(np.diff(sampler.indptr), np.full(x.size, 4))
     assert np.allclose(np.asarray(sampler.sum(axis=1)).ravel(), 1.0, atol=1e-6)
     # the reference: the polar grid sampled tap by tap
@@ -280,11 +280,15 @@ def test_disc_fill_sparse_gather_is_the_four_tap_sum():
 def test_disc_sampler_is_kept_by_its_key():
     rng = np.random.default_rng(8)
     x, y = rng.uniform(-20, 20, 300), rng.uniform(-20, 20, 300)
-    first = inpaint._disc_sampler(("test-sampler-key", 300), x, y, 32, 20.0)
-    # a hit neither reads nor copies the points again: the key names them
-    again = inpaint._disc_sampler(("test-sampler-key", 300), x[::-1].copy(), y, 32, 20.0)
+    first = inpaint._disc_sampler(("test-sampler-key", 300), lambda: (x, y), 32, 20.0)
+    # a hit does not ask for the points (nor read or copy them): the key names them
+
+    def unasked():
+        raise AssertionError("the points were asked for on a hit")
+
+    again = inpaint._disc_sampler(("test-sampler-key", 300), unasked, 32, 20.0)
     assert again is first
-    other = inpaint._disc_sampler(("test-sampler-key", 300), x, y, 32, 21.0)
+    other = inpaint._disc_sampler(("test-sampler-key", 300), lambda: (x, y), 32, 21.0)
     assert other is not first and other[1] == first[1] + 1
 
 
@@ -314,15 +318,15 @@ def test_disc_sampler_cache_is_bounded_by_bytes(monkeypatch):
     one = inpaint._sampler_bytes(inpaint._make_sampler(x, y, 32, 20.0))
     monkeypatch.setattr(inpaint, "_samplers", type(inpaint._samplers)())
     monkeypatch.setattr(inpaint, "_SAMPLER_BYTES", 2 * one + one // 2)  # room for two
-    first = inpaint._disc_sampler(("bytes-a", 500), x, y, 32, 20.0)
-    inpaint._disc_sampler(("bytes-b", 500), x, y, 32, 20.0)
-    assert inpaint._disc_sampler(("bytes-a", 500), x, y, 32, 20.0) is first
-    inpaint._disc_sampler(("bytes-c", 500), x, y, 32, 20.0)  # evicts the least recently used, b
+    first = inpaint._disc_sampler(("bytes-a", 500), lambda: (x, y), 32, 20.0)
+    inpaint._disc_sampler(("bytes-b", 500), lambda: (x, y), 32, 20.0)
+    assert inpaint._disc_sampler(("bytes-a", 500), lambda: (x, y), 32, 20.0) is first
+    inpaint._disc_sampler(("bytes-c", 500), lambda: (x, y), 32, 20.0)  # evicts the least recently used, b
     assert len(inpaint._samplers) == 2
     assert [entry[0][0] for entry in inpaint._samplers] == ["bytes-a", "bytes-c"]
     # a sampler over the whole budget is built and returned, but not kept
     monkeypatch.setattr(inpaint, "_SAMPLER_BYTES", one - 1)
-    big = inpaint._disc_sampler(("bytes-d", 500), x, y, 32, 20.0)
+    big = inpaint._disc_sampler(("bytes-d", 500), lambda: (x, y), 32, 20.0)
     assert big[2].shape == first[2].shape
     assert all(entry[0][0] != "bytes-d" for entry in inpaint._samplers)
 

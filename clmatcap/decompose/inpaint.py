@@ -506,13 +506,14 @@ def _sampler_bytes(made: tuple) -> int:
     return int(matrix.data.nbytes + matrix.indices.nbytes + matrix.indptr.nbytes)
 
 
-def _disc_sampler(key: tuple, x: np.ndarray, y: np.ndarray, bins: int, radius: float):
+def _disc_sampler(key: tuple, points, bins: int, radius: float):
     """Where each point falls on the polar grid: it depends on the blind spot's shape only
     (S, µ and the disk), so a library of same-size MatCaps computes it once.
 
-    ``key`` names the points (x, y); it and the grid's size key the cache, so
-    the points themselves are neither copied nor hashed on a hit.  The cache
-    holds at most ``_SAMPLER_BYTES``; a sampler larger than that is not kept.
+    ``key`` names the points, which ``points()`` gives as (x, y) arrays: it is called on a miss
+    only, so a hit takes neither their coordinates nor a copy or hash of them.  The key and
+    the grid's size key the cache, which holds at most ``_SAMPLER_BYTES``; a sampler larger
+    than that is not kept.
     """
     entry = (key, bins, radius)
     with _cache_lock:
@@ -520,7 +521,7 @@ def _disc_sampler(key: tuple, x: np.ndarray, y: np.ndarray, bins: int, radius: f
         if hit is not None:
             _samplers.move_to_end(entry)
             return hit
-    made = _make_sampler(x, y, bins, radius)
+    made = _make_sampler(*points(), bins, radius)
     size = _sampler_bytes(made)
     if size > _SAMPLER_BYTES:
         return made
@@ -592,12 +593,17 @@ def disc_fill(
     instead of a sparse solve, for the large blind spots of small µ.  ``key``
     names the point set (the unknown mask) so its polar coordinates are cached.
     """
-    bins = table.bins
     x = np.ascontiguousarray(x, dtype=np.float64)
     y = np.ascontiguousarray(y, dtype=np.float64)
     if key is None:
         key = (hashlib.sha1(x.tobytes() + y.tobytes()).hexdigest(),)
-    angles, n_r, sampler = _disc_sampler((key, x.size), x, y, bins, float(radius))
+    return _disc_values(table, radius, lambda: (x, y), x.size, channels, key)
+
+
+def _disc_values(table: _AngleTable, radius: float, points, count: int, channels: int, key: tuple):
+    """:func:`disc_fill` at the ``count`` points that ``points()`` gives, named by ``key``."""
+    bins = table.bins
+    angles, n_r, sampler = _disc_sampler((key, count), points, bins, float(radius))
     modes = (scipy.fft.rfft(table.table[:, :channels], axis=0) / bins).astype(np.complex64)  # (bins//2+1, C)
     profiles = _profile_table(modes.shape[0], n_r).astype(np.float32)
     # One channel at a time, in single precision (the map is stored as half floats): a 4096²
@@ -742,17 +748,19 @@ def inpaint_blind_spot(
         unknown = back_unknown[ys, xs]
         box = result[ys, size + xs.start : size + xs.stop]  # a view into result
         centre = (size / 2.0 - xs.start, size / 2.0 - ys.start)
-        uj, ui = np.nonzero(unknown)
+        count = int(np.count_nonzero(unknown))
         if method == "auto":
-            method = "disc" if _is_large_disc(unknown, uj.size, centre) else "poisson"
+            method = "disc" if _is_large_disc(unknown, count, centre) else "poisson"
         if method == "disc":
             # The closed form reads the boundary texels only: no float64 copy of the box.
             ring_mask, col, row, table = _boundary_table(box, unknown, centre)
             radius = float(np.median(table.table[:, 3]))
-            x, y = col[ui], row[uj]
-            del uj, ui  # 200 MiB at 4096², not needed while the sampler is built
-            values = disc_fill(table, radius, x, y, 3, key=_mask_key(unknown) + (centre,))
-            del x, y
+
+            def points():  # the unknown texels' coordinates, for a sampler not made yet
+                uj, ui = np.nonzero(unknown)
+                return col[ui], row[uj]
+
+            values = _disc_values(table, radius, points, count, 3, _mask_key(unknown) + (centre,))
         elif method == "poisson":
             back = box.astype(np.float64)
             gx, gy, initial = radial_guidance(back, unknown, centre=centre)
