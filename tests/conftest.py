@@ -12,6 +12,9 @@ from clmatcap.opencl.device import get_context
 # No fit helper process for every in-process batch and bench of the suite (each would start a
 # Python); tests/test_fit_helper.py starts its own.
 os.environ["CLMATCAP_FIT_HELPER"] = "0"
+# No warm-up conversion before each process's first file either (every CLI test and spawned
+# worker would make two); tests/test_runner.py's warm-up tests turn it on.
+os.environ["CLMATCAP_WARM_UP"] = "0"
 
 SHARED_MATCAPS = Path(__file__).resolve().parent.parent.parent / "shared" / "matcaps"
 

@@ -37,7 +37,9 @@ class InProcessExecutor:
     With ``fit_helper``, the lobe fit's independent refinements go to a helper
     process on the core that would otherwise wait (:mod:`clmatcap.decompose.fit_helper`;
     the same outputs).  Its start-up costs about a second of that core, so
-    :func:`make_executor` asks for it only for more than one file.
+    :func:`make_executor` asks for it for more than one file, or for one file
+    in a process that warms up first (:func:`clmatcap.batch.worker.warm_up`),
+    which gives it that second.
     """
 
     kind = "in-process"
@@ -237,7 +239,7 @@ def make_executor(
         OpenCL device spec for the workers.
     todo : int, optional
         Files to convert: no more workers than that are started, and one file
-        converts without the fit helper.
+        converts without the fit helper unless this process is still to warm up.
     """
     if scheduler:
         return DaskExecutor(scheduler, device)
@@ -245,7 +247,7 @@ def make_executor(
     if todo is not None:
         jobs = max(1, min(jobs, todo))
     if jobs == 1:
-        return InProcessExecutor(device, fit_helper=todo is None or todo > 1)
+        return InProcessExecutor(device, fit_helper=todo is None or todo > 1 or worker.warms_up())
     cores = default_jobs()
     return ProcessExecutor(jobs, device, threads=max(1, cores // jobs))
 
