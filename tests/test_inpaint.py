@@ -402,3 +402,27 @@ def test_the_cached_front_lookup_fills_as_the_computed_one(monkeypatch):
     np.testing.assert_array_equal(inpaint_blind_spot(pmap, known, size=size), cached)
     x, y = inpaint._front_lookup(size)
     assert not x.flags.writeable and x.shape == (size, size)
+
+
+def test_the_fill_tables_made_ahead_are_those_the_fill_reads(ctx, monkeypatch):
+    """prepare_fill(S) leaves the front half's lookup table of size S in its cache (sizes up to
+    FRONT_LOOKUP_CACHED), and a decomposition asks for it, for its map size, beside its
+    separation."""
+    inpaint._front_lookup.cache_clear()
+    inpaint.prepare_fill(48)
+    assert inpaint._front_lookup.cache_info().currsize == 1
+    j, i = np.mgrid[0:48, 0:48]
+    made = inpaint._front_lookup(48)
+    assert inpaint._front_lookup.cache_info().hits == 1
+    for a, b in zip(made, inpaint._front_lookup_at(i, j, 48), strict=True):
+        np.testing.assert_array_equal(a, b)
+    inpaint.prepare_fill(inpaint.FRONT_LOOKUP_CACHED + 1)  # too big to keep: nothing made
+    assert inpaint._front_lookup.cache_info().currsize == 1
+
+    from clmatcap.decompose import pipeline
+    from clmatcap.validation.bench import generate
+
+    asked = []
+    monkeypatch.setattr(pipeline, "prepare_fill", asked.append)
+    pipeline.decompose(ctx, pipeline.matcap_from_array(generate("smooth", 72), name="s"))
+    assert asked == [72]

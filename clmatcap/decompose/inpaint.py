@@ -786,6 +786,16 @@ def inpaint_blind_spot(
     return result
 
 
+def prepare_fill(size: int) -> None:
+    """Make ahead what every fill of a size-S map reads, whatever its MatCap: the front half's
+    lookup table (:func:`_front_lookup`, kept per size up to ``FRONT_LOOKUP_CACHED``).  A
+    caller runs it on a side thread while the file's separation runs: a new size's table took
+    24 ms at 400², 66 ms at 800² (and up to 0.5 s inside a component's fill, beside the other
+    component's unwarp)."""
+    if size <= FRONT_LOOKUP_CACHED:
+        _front_lookup(int(size))
+
+
 def _front_lookup_at(i: np.ndarray, j: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Where front texels (column i, row j) read the back half: the texel's direction, projected
     onto the back paraboloid whatever its sign of z (in practice z < 0: guard-band corners in the

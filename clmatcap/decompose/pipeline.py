@@ -39,7 +39,7 @@ from scipy import ndimage
 
 from clmatcap.conventions import Disk, disk_mask, luminance, mu_of_nu
 from clmatcap.decompose.estimate import NU_FALLBACK, ComponentEstimate, base_color, estimate_component
-from clmatcap.decompose.inpaint import inpaint_blind_spot
+from clmatcap.decompose.inpaint import inpaint_blind_spot, prepare_fill
 from clmatcap.decompose.lobes import (
     NU_HIGH_BOUNDS,
     NU_LOW_BOUNDS,
@@ -661,6 +661,8 @@ def analyse(
         unseen = _beside(
             side, untrusted_pixels, rgb, disk, settings, ratio=AA_RATIO_MAPS, ring=False, lum=lum
         )
+        if side is not None:  # and the maps' fill's tables for their size, if it is new
+            side.submit(prepare_fill, settings.paraboloid_size or disk.diameter)
         images, origin, specks = split_components(ctx, rgb, layers, disk, settings, untrusted)
         timings["separate"] = time.perf_counter() - t
         t = time.perf_counter()
