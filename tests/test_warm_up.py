@@ -122,3 +122,23 @@ def test_one_file_gets_the_fit_helper_while_the_process_is_still_to_warm_up(cold
     finally:
         single.close()
     assert fit_helper.current() is None
+
+
+def test_the_in_process_executor_warms_up_then_waits_for_its_helper_once(monkeypatch, tmp_path):
+    order = []
+
+    class Helper:
+        def wait_ready(self, timeout):
+            order.append(("helper", timeout))
+            return True
+
+    monkeypatch.setattr(worker, "warm_up", lambda device=None, settings=None: order.append("warm-up") or 0.0)
+    monkeypatch.setattr(worker, "convert_task", lambda task: order.append(("convert", task.index)) or {})
+    executor = InProcessExecutor()
+    executor._helper = Helper()
+    for k in range(2):
+        executor.submit(worker.Task(k, "m.png", str(tmp_path), f"m{k}", Settings(), False, None))
+    executor._helper = None
+    from clmatcap.batch.executors import HELPER_READY_WAIT_S
+
+    assert order == ["warm-up", ("helper", HELPER_READY_WAIT_S), ("convert", 0), ("convert", 1)]

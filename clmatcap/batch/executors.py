@@ -27,6 +27,11 @@ from clmatcap.errors import ClmatcapError, one_line
 log = logging.getLogger(__name__)
 
 
+#: Seconds the first file waits, after the warm-up, for the fit helper to have started (about a
+#: second from the executor's creation); it goes on without it after that.
+HELPER_READY_WAIT_S = 3.0
+
+
 class WorkerLost(Exception):
     """The process converting a file died (crash, kill) before returning."""
 
@@ -48,6 +53,7 @@ class InProcessExecutor:
         self.device = device
         self.workers = 1
         self._helper = None
+        self._started = False
         if fit_helper:
             from clmatcap.decompose import fit_helper as helpers
 
@@ -57,6 +63,13 @@ class InProcessExecutor:
         return {"kind": self.kind, "workers": 1}
 
     def submit(self, task: Task):
+        if not self._started:
+            # The process's warm-up first, while the helper starts; then the helper's last
+            # moments of start-up, so that they do not take a core from the first file.
+            self._started = True
+            worker.warm_up(task.device, task.settings)
+            if self._helper is not None:
+                self._helper.wait_ready(HELPER_READY_WAIT_S)
         future = concurrent.futures.Future()
         future.set_result(worker.convert_task(task))
         return future
