@@ -16,6 +16,12 @@ import os
 HUGEPAGE_ENV = "NUMPY_MADVISE_HUGEPAGE"
 
 
+def switched_on(name: str) -> bool:
+    """An on/off environment switch of clmatcap's (``CLMATCAP_FIT_HELPER``,
+    ``CLMATCAP_WARM_UP``): on unless it is set to 0, "no", "off" or "false"."""
+    return os.environ.get(name, "1").strip().lower() not in ("0", "no", "off", "false")
+
+
 def prefer_small_pages() -> None:
     """No transparent huge pages for numpy's arrays in this process and those it spawns,
     unless ``NUMPY_MADVISE_HUGEPAGE`` is set (numpy reads it when imported)."""

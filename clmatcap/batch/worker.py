@@ -7,12 +7,12 @@ workers start with :func:`init_worker`: they die with the main process
 to stop), send their log records home and size PoCL's thread pool.
 
 Before its first file, each process that converts warms up (:func:`warm_up`):
-it converts a small generated MatCap in a temporary folder, which imports
+it converts two small generated MatCaps in a temporary folder, which imports
 what a conversion imports, loads the compiled loops from numba's cache and
-builds the OpenCL programs.  That costs about half a second once per process,
-and would otherwise land in the first file's timings (a fresh ``convert`` of
-one 400² file reported 0.76-0.87 s instead of about 0.3 s).
-``CLMATCAP_WARM_UP=0`` turns it off.
+builds the OpenCL programs.  That costs 1.1-1.6 s once per process here, much
+of which would otherwise land in the first file's timings (a fresh
+``convert`` of one 400² file reported 0.76-0.87 s, against 0.24-0.34 s after
+a warm-up).  ``CLMATCAP_WARM_UP=0`` turns it off.
 """
 
 from __future__ import annotations
@@ -132,7 +132,9 @@ _warmed_up = False
 
 def warm_up_enabled() -> bool:
     """False where ``CLMATCAP_WARM_UP`` is 0 (or "no", "off", "false")."""
-    return os.environ.get(WARM_UP_ENV, "1").strip().lower() not in ("0", "no", "off", "false")
+    from clmatcap.process import switched_on
+
+    return switched_on(WARM_UP_ENV)
 
 
 def warms_up() -> bool:

@@ -276,7 +276,9 @@ _stop_at_exit = False
 
 def enabled_by_environment() -> bool:
     """False where ``CLMATCAP_FIT_HELPER`` is 0 (or "no", "off", "false")."""
-    return os.environ.get("CLMATCAP_FIT_HELPER", "1").strip().lower() not in ("0", "no", "off", "false")
+    from clmatcap.process import switched_on
+
+    return switched_on("CLMATCAP_FIT_HELPER")
 
 
 def start() -> Helper | None:
