@@ -778,3 +778,16 @@ def test_sigterm_writes_the_report_without_waiting_for_the_files_in_flight(tmp_p
     for i in range(count):
         check_outputs(out / f"m{i:02d}")
     assert not temporaries(out)
+
+
+def test_only_a_signal_caught_for_real_counts_as_received(monkeypatch):
+    """The CLI ends a SIGTERM'd run at once (after its report) only when this process caught
+    the SIGTERM itself, not for a report that merely says so."""
+    from clmatcap.batch import progress
+
+    monkeypatch.setattr(progress, "_received", set())
+    assert not progress.received("SIGTERM")
+    with progress.Interrupt() as interrupt:
+        interrupt._handle(signal.SIGTERM, None)
+    assert interrupt.signal == "SIGTERM" and interrupt.event.is_set()
+    assert progress.received("SIGTERM") and not progress.received("SIGINT")

@@ -134,6 +134,14 @@ class LogPolicy(logging.Filter):
         return True
 
 
+_received: set[str] = set()  # the signals an Interrupt of this process has caught
+
+
+def received(name: str) -> bool:
+    """Whether an :class:`Interrupt` of this process caught the signal ``name`` (``SIGTERM``...)."""
+    return name in _received
+
+
 class Interrupt:
     """SIGINT or SIGTERM sets :attr:`event` (the run stops submitting); a second one raises KeyboardInterrupt.
 
@@ -164,6 +172,7 @@ class Interrupt:
         if self.event.is_set():
             raise KeyboardInterrupt
         self.signal = signal.Signals(signum).name
+        _received.add(self.signal)
         self.event.set()
 
     def __exit__(self, *exc):
@@ -173,4 +182,4 @@ class Interrupt:
         return False
 
 
-__all__ = ["Progress", "LogPolicy", "Interrupt", "USER_FACING", "PER_FILE", "user_facing"]
+__all__ = ["Progress", "LogPolicy", "Interrupt", "USER_FACING", "PER_FILE", "user_facing", "received"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -275,6 +276,23 @@ def _printable(report: dict) -> dict:
     return {**report, "files": files}
 
 
+def _exit_now(code: int) -> None:
+    """End the process with ``code`` at once, its report written and its streams flushed.
+
+    After SIGTERM the run has terminated its workers and written its report; a
+    service manager waits only seconds before SIGKILL.  The interpreter's own
+    exit joins the process pool's threads, which once hung after terminated
+    workers (a CI run): nothing is left for it to do.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 @click.command()
 @click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
 @output_option(
@@ -368,6 +386,11 @@ def convert(click_ctx, inputs, outdir, manifest, keep_layers, jobs, force, sched
     write_reports(click_ctx, report, plan, quiet=quiet, **outputs)
     totals = report["totals"]
     if totals["interrupted"]:
-        click_ctx.exit(signal_exit_code(totals.get("signal")))
+        from clmatcap.batch.progress import received
+
+        code = signal_exit_code(totals.get("signal"))
+        if totals.get("signal") == "SIGTERM" and received("SIGTERM"):
+            _exit_now(code)
+        click_ctx.exit(code)
     if totals["failed"]:
         click_ctx.exit(1)
