@@ -357,9 +357,12 @@ def near_colours(p0, p1, p2, colours, tolerances, out):
             near = False
             for k in range(colours.shape[0]):
                 t = tolerances[k]
-                near = abs(a - colours[k, 0]) <= t and abs(b - colours[k, 1]) <= t
-                near = near and abs(c - colours[k, 2]) <= t
-                if near:
+                if (
+                    abs(a - colours[k, 0]) <= t
+                    and abs(b - colours[k, 1]) <= t
+                    and abs(c - colours[k, 2]) <= t
+                ):
+                    near = True
                     break
             out[y, x] = near
 

@@ -83,7 +83,8 @@ def convert_task(task: Task) -> dict:
         ``quality`` (the sidecar's, :func:`clmatcap.format.sidecar.quality_of`).
     """
     with _CONVERT_LOCK:
-        _warm_up_once(task)
+        if warms_up():
+            warm_up(task.device, task.settings)
         return _convert(task)
 
 
@@ -181,11 +182,6 @@ def warm_up(device: str | None = None, settings=None) -> float:
         elapsed,
     )
     return elapsed
-
-
-def _warm_up_once(task: Task) -> None:
-    if not _warmed_up:
-        warm_up(task.device, task.settings)
 
 
 def converted_result(sidecar: dict) -> dict:
