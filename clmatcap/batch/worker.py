@@ -9,7 +9,7 @@ to stop), send their log records home and size PoCL's thread pool.
 Before its first file, each process that converts warms up (:func:`warm_up`):
 it converts two small generated MatCaps in a temporary folder, which imports
 what a conversion imports, loads the compiled loops from numba's cache and
-builds the OpenCL programs.  That costs 1.1-1.6 s once per process here, much
+builds the OpenCL programs.  That costs 1.1-2.0 s once per process here, much
 of which would otherwise land in the first file's timings (a fresh
 ``convert`` of one 400² file reported 0.76-0.87 s, against 0.24-0.34 s after
 a warm-up).  ``CLMATCAP_WARM_UP=0`` turns it off.
